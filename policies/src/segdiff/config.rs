@@ -187,9 +187,15 @@ pub struct SegDiffInference {
     /// A segment ends when the end effector is within this distance of the keypose
     /// (metres). Default 0.01.
     pub delta_r: f32,
-    /// And, when the keypose toggles the gripper, when the observed gripper state is within
-    /// this of the commanded one (0..1 units), so a grasp completes before the next segment.
-    /// Default 0.25.
+    /// When a segment ends, its keypose action (the buffer's last point, which carries the
+    /// keypose's gripper command) is executed, and held until the observed gripper state is
+    /// within `gripper_tolerance` of that command or stops moving (fingers closed on an
+    /// object), for at most this many control steps.
+    /// Why: the executed point of every prediction is its first one, and the gripper toggles
+    /// only at a segment's last point, so without executing the keypose a grasp is never
+    /// commanded. 0 disables it (the buffer is only dropped). Default 10.
+    pub keypose_hold: usize,
+    /// Gripper tolerance (0..1 units) that ends a keypose hold. Default 0.25.
     pub gripper_tolerance: f32,
 }
 
@@ -203,6 +209,7 @@ impl Default for SegDiffInference {
             inversion_steps: 10,
             n_exec: 1,
             delta_r: 0.01,
+            keypose_hold: 10,
             gripper_tolerance: 0.25,
         }
     }
@@ -260,12 +267,13 @@ impl SegDiffInference {
             "inversion_steps" | "is" => self.inversion_steps = num(value)? as usize,
             "n_exec" => self.n_exec = num(value)? as usize,
             "delta_r" => self.delta_r = num(value)? as f32,
+            "keypose_hold" => self.keypose_hold = num(value)? as usize,
             "gripper_tolerance" => self.gripper_tolerance = num(value)? as f32,
             other => {
                 return Err(EngineError::invalid(
                     "inference override",
                     other,
-                    "mode, eta, delta, sampling_steps, inversion_steps, n_exec, delta_r, gripper_tolerance",
+                    "mode, eta, delta, sampling_steps, inversion_steps, n_exec, delta_r, keypose_hold, gripper_tolerance",
                 ))
             }
         }
@@ -341,10 +349,14 @@ impl SegDiffConfig {
     }
 
     /// CI-scale profile: a small transformer (d 64, 2 layers, ff 256), K 50, SS 10 / IS 10,
-    /// 1000 steps at lr 1e-3, no EMA (an EMA over so few steps lags the weights badly:
+    /// L 10, 1000 steps at lr 1e-3, no EMA (an EMA over so few steps lags the weights badly:
     /// measured training-set reconstruction max RMSE 0.46 with EMA vs 0.16 without).
+    /// L = 10, not the paper's 25: this small net fits 10-point segments much better
+    /// (lift_cube, 100 demos, 6000 steps, DTE eta 0.25, 40 episodes: 97.5% at L 10 vs
+    /// 42.5% at L 25; reach_target, 1000 steps: 95% at both).
     pub fn quick() -> Self {
         let mut c = Self::paper();
+        c.interp_len = 10;
         c.net = NetConfig::Transformer(TransformerConfig::quick());
         c.batch_size = 64;
         c.train_steps = 1000;

@@ -2,8 +2,12 @@
 //!
 //! Per environment slot the policy keeps the action buffer `b_t` (normalised, `L x 10`) of
 //! the current segment. Each control step (paper, "Dynamic Temporal Ensembling"):
-//! 1. if the end effector is within `delta_r` of the buffer's keypose (its last point) and
-//!    the gripper has reached the keypose's command, the segment is over: drop the buffer;
+//! 1. if the end effector is within `delta_r` of the buffer's keypose (its last point), the
+//!    segment is over: drop the buffer and execute the keypose action itself, held until the
+//!    gripper reaches the keypose's command (at most `keypose_hold` steps). The paper leaves
+//!    what happens at arrival implicit; executing the keypose is what makes gripper toggles
+//!    happen at all, since every prediction executes its first point and a segment's gripper
+//!    command changes only at its last one;
 //! 2. DDIM-invert the buffers that need a prior (IS steps, conditioned on the new
 //!    observation) in one batch;
 //! 3. denoise `[random noise rows; inverted rows]` in one batched pass (SS steps), giving
@@ -41,6 +45,8 @@ struct Slot {
     keypose: Option<Action>,
     /// Actions decided but not yet executed (n_exec > 1).
     queue: VecDeque<Action>,
+    /// Keypose being executed after its segment ended.
+    hold: Option<Hold>,
     telemetry: Telemetry,
 }
 
@@ -51,10 +57,25 @@ impl Slot {
             buffer: None,
             keypose: None,
             queue: VecDeque::new(),
+            hold: None,
             telemetry: Telemetry::default(),
         }
     }
 }
+
+/// A keypose executed after its segment ended (module header, step 1).
+#[derive(Debug, Clone, Copy)]
+struct Hold {
+    keypose: Action,
+    /// Hold steps left.
+    left: usize,
+    /// Observed gripper state at the previous hold step (None on the first).
+    last_gripper: Option<f32>,
+}
+
+/// A gripper that moved less than this (0..1 units) in a step has settled, e.g. fingers
+/// stopped by a grasped object short of the commanded closure.
+const GRIPPER_SETTLED: f32 = 0.01;
 
 /// The SegDiff policy (implements [`Policy`]).
 #[derive(Debug)]
@@ -125,13 +146,52 @@ impl SegDiffPolicy {
         let p = &obs[self.eef_pos.clone()];
         let kp = k.pos();
         let d = ((p[0] - kp[0]).powi(2) + (p[1] - kp[1]).powi(2) + (p[2] - kp[2]).powi(2)).sqrt();
-        if d > self.inference.delta_r {
-            return false;
+        d <= self.inference.delta_r
+    }
+
+    /// Has the observed gripper reached the keypose's command, or settled short of it (a
+    /// grasped object stops the fingers)? Layouts without a 0..1 gripper field (robosuite's
+    /// finger positions) count as done after one step.
+    fn hold_done(&self, hold: &Hold, obs: &[f32]) -> bool {
+        let Some(g) = self.gripper else { return true };
+        let now = obs[g];
+        let reached = (now - hold.keypose.gripper()).abs() <= self.inference.gripper_tolerance;
+        let settled = hold
+            .last_gripper
+            .is_some_and(|prev| (now - prev).abs() < GRIPPER_SETTLED);
+        reached || settled
+    }
+
+    /// Keypose execution at a segment's end (see the module header, step 1): returns the
+    /// keypose to execute this step, if any, updating the slot's hold and buffer.
+    fn keypose_step(&mut self, i: usize, obs: &[f32]) -> Option<Action> {
+        if let Some(hold) = self.slots[i].hold {
+            if hold.left > 0 && !self.hold_done(&hold, obs) {
+                self.slots[i].hold = Some(Hold {
+                    left: hold.left - 1,
+                    last_gripper: self.gripper.map(|g| obs[g]),
+                    ..hold
+                });
+                return Some(hold.keypose);
+            }
+            self.slots[i].hold = None;
+            return None;
         }
-        match self.gripper {
-            Some(g) => (obs[g] - k.gripper()).abs() <= self.inference.gripper_tolerance,
-            None => true,
+        if !self.arrived(&self.slots[i], obs) {
+            return None;
         }
+        let slot = &mut self.slots[i];
+        slot.buffer = None;
+        let k = slot.keypose.take()?;
+        if self.inference.keypose_hold == 0 {
+            return None;
+        }
+        slot.hold = Some(Hold {
+            keypose: k,
+            left: self.inference.keypose_hold - 1,
+            last_gripper: None,
+        });
+        Some(k)
     }
 
     fn step_batch(&mut self, obs: &[ObsHistory]) -> Result<Vec<Action>> {
@@ -150,9 +210,14 @@ impl SegDiffPolicy {
                 .current()
                 .ok_or_else(|| EngineError::invalid("observation history", "empty", "1+ frames"))?;
             if self.slots[i].queue.is_empty() {
-                if self.arrived(&self.slots[i], &current.state) {
-                    self.slots[i].buffer = None;
-                    self.slots[i].keypose = None;
+                if let Some(k) = self.keypose_step(i, &current.state) {
+                    let slot = &mut self.slots[i];
+                    slot.queue.push_back(k);
+                    slot.telemetry = Telemetry {
+                        branch: Some("keypose".to_string()),
+                        ..Default::default()
+                    };
+                    continue;
                 }
                 predict.push(i);
                 let frames = hist.last_n(h).map_err(|e| {
