@@ -36,11 +36,15 @@ fmt-check:
 
 clippy: setup
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	$(CARGO) clippy -p segbench-envs --features python --all-targets -- -D warnings
+	$(CARGO) clippy -p segbench-envs -p segbench-tests --features python --all-targets -- -D warnings
 
+# Tests run in the release profile: it is the profile `make regress` and `make demo` build
+# anyway, so CI compiles the dependency tree once instead of twice, and the end-to-end
+# training tests run at full optimisation.
 unit: setup
-	$(CARGO) test --workspace --no-fail-fast
-	$(CARGO) test -p segbench-envs --features python --test python_envs
+	$(CARGO) test --release --workspace --no-fail-fast
+	$(CARGO) test --release -p segbench-envs --features python --test python_envs
+	$(CARGO) test --release -p segbench-tests --features python --test robomimic_import --test robosuite_lift
 
 doc: setup
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps
@@ -50,8 +54,29 @@ test: fmt-check clippy unit doc
 check-experts: release
 	$(SEGBENCH) tasks --check-experts --seeds 100
 
-bench: release
-	$(SEGBENCH) bench envs
+# CI regression check (README "CI regression"): run the quick sweep into a fresh
+# results/regress/quick, as REGRESS_JOBS single-threaded worker processes (results do not
+# depend on it), and fail when a cell's success rate is significantly below the committed
+# reference. `make regress-update` regenerates the reference after an intended change (e.g. a
+# new SegDiff quick profile); commit results/reference/quick.csv with that change.
+REGRESS_SWEEP ?= configs/sweeps/quick.toml
+REGRESS_REF ?= results/reference/quick.csv
+REGRESS_JOBS ?= 2
+.PHONY: regress regress-update
+regress: release
+	$(SEGBENCH) regress --sweep $(REGRESS_SWEEP) --reference $(REGRESS_REF) --jobs $(REGRESS_JOBS)
+
+regress-update: release
+	$(SEGBENCH) regress --sweep $(REGRESS_SWEEP) --reference $(REGRESS_REF) --jobs $(REGRESS_JOBS) --update
+
+# Benchmarks, not tests (about 10 minutes): env control steps/s (native, and robosuite through
+# pyo3, hence the `python` feature), training samples/s and per-control-step latency of SegDiff,
+# DP and ACT at quick and paper sizes, against the PyTorch reference when the venv has torch
+# (optional, several GB: `bash scripts/setup_torch.sh`). Writes results/reference/bench.{md,json}.
+bench: setup
+	$(CARGO) build --release -p segbench --bin segbench --features python
+	@"$${SEGBENCH_VENV:-.venv}/bin/python" -c "import torch" >/dev/null 2>&1 || echo "make bench: no PyTorch in the venv, so the report will have no segbench/PyTorch ratios; install it with 'bash scripts/setup_torch.sh' (optional, several GB)"
+	$(SEGBENCH) bench all --episodes 3 --out-dir results/reference
 
 clean-results:
 	rm -rf results/quick

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Creates the Python virtual environment the `python` feature of segbench-envs embeds:
-# pinned mujoco and robosuite (robosuite 1.5.2 breaks with mujoco >= 3.10, see DESIGN.md) from PyPI.
+# pinned mujoco and robosuite (robosuite 1.5.2 breaks with mujoco >= 3.10, see DESIGN.md) from PyPI,
+# plus h5py, which segbench_py.robomimic_export (robomimic-style test datasets) writes with.
 # Idempotent: when the venv already imports the pinned versions, nothing is installed.
 # Location: $SEGBENCH_VENV if set, else <repo>/.venv (the Rust bridge looks in the same places).
 # The venv is built from the same `python3` the Rust build links against (PYO3_PYTHON if set),
@@ -11,12 +12,13 @@ VENV="${SEGBENCH_VENV:-$REPO/.venv}"
 PY_BASE="${PYO3_PYTHON:-python3}"
 MUJOCO_VERSION="3.9.0"
 ROBOSUITE_VERSION="1.5.2"
+H5PY_VERSION="3.16.0"
 # Versions the adapter was written and measured against; numpy < 2.3 keeps numba (robosuite's
 # dependency) importable.
-PKGS=("mujoco==$MUJOCO_VERSION" "robosuite==$ROBOSUITE_VERSION" "numpy>=1.26,<2.3")
+PKGS=("mujoco==$MUJOCO_VERSION" "robosuite==$ROBOSUITE_VERSION" "numpy>=1.26,<2.3" "h5py==$H5PY_VERSION")
 
 # The check imports what the bridge imports and compares the pinned versions.
-check() {
+check_sim() {
   "$VENV/bin/python" - "$MUJOCO_VERSION" "$ROBOSUITE_VERSION" <<'EOF' >/dev/null 2>&1
 import sys
 import mujoco, robosuite, numpy
@@ -24,10 +26,22 @@ ok = mujoco.__version__ == sys.argv[1] and robosuite.__version__ == sys.argv[2]
 sys.exit(0 if ok else 1)
 EOF
 }
+check() {
+  check_sim && "$VENV/bin/python" -c "import sys, h5py; sys.exit(h5py.__version__ != '$H5PY_VERSION')" >/dev/null 2>&1
+}
 
 if [ -x "$VENV/bin/python" ] && check; then
-  echo "setup_python: $VENV already has mujoco==$MUJOCO_VERSION robosuite==$ROBOSUITE_VERSION; nothing to do"
+  echo "setup_python: $VENV already has mujoco==$MUJOCO_VERSION robosuite==$ROBOSUITE_VERSION h5py==$H5PY_VERSION; nothing to do"
   exit 0
+fi
+
+# A venv with the right simulator that only lacks h5py (made before h5py was added): add it.
+if [ -x "$VENV/bin/python" ] && check_sim; then
+  echo "setup_python: adding h5py==$H5PY_VERSION to $VENV"
+  "$VENV/bin/python" -m pip install --quiet "h5py==$H5PY_VERSION"
+  if check; then
+    exit 0
+  fi
 fi
 
 if ! command -v "$PY_BASE" >/dev/null 2>&1; then

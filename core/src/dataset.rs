@@ -24,7 +24,8 @@
 //! listed in [`Dataset::skipped_obs_keys`]. A missing `next_obs` group is derived by shifting
 //! `obs` one step (the last row repeated). Actions must be 8-wide: robomimic's own datasets
 //! store 7-d delta OSC actions, which are a different quantity and are rejected with a
-//! message saying so rather than reinterpreted.
+//! message saying so rather than reinterpreted here; the harness's `robomimic_import`
+//! converts them (it needs each step's observed pose and the controller's settings).
 //!
 //! Writing goes to `<path>.tmp` and is renamed into place by [`DatasetWriter::finish`], so a
 //! crash never leaves a half-written file under the final name.
@@ -736,8 +737,10 @@ fn write_strings(g: &hdf5::Group, name: &str, items: &[String]) -> hdf5::Result<
     Ok(())
 }
 
-/// All strings of a dataset or attribute, whatever HDF5 string type h5py/numpy chose.
-fn read_strings(c: &hdf5::Container) -> Result<Vec<String>, String> {
+/// All strings of a dataset or attribute, whatever HDF5 string type h5py/numpy chose
+/// (variable-length UTF-8 or ASCII, fixed-length up to 1024 bytes). Public for readers of
+/// other robomimic-layout files (the harness's robomimic importer).
+pub fn read_strings(c: &hdf5::Container) -> Result<Vec<String>, String> {
     let desc = c
         .dtype()
         .and_then(|t| t.to_descriptor())
@@ -761,7 +764,8 @@ fn read_strings(c: &hdf5::Container) -> Result<Vec<String>, String> {
     out.map_err(|e| e.to_string())
 }
 
-fn read_string_attr(loc: &hdf5::Location, name: &str) -> Result<Option<String>, String> {
+/// The scalar string attribute `name` of `loc`, or `None` when there is none.
+pub fn read_string_attr(loc: &hdf5::Location, name: &str) -> Result<Option<String>, String> {
     let names = loc.attr_names().map_err(|e| e.to_string())?;
     if !names.iter().any(|n| n == name) {
         return Ok(None);
@@ -874,8 +878,8 @@ fn read_demo(
         _ => {
             return Err(cx.err(format!(
                 "`{}` has shape {shape:?}, expected [T, {ACTION_DIM}] (absolute \
-                 [x, y, z, qx, qy, qz, qw, gripper]; robomimic's 7-d delta actions need \
-                 conversion)",
+                 [x, y, z, qx, qy, qz, qw, gripper]; robomimic's 7-d delta OSC_POSE actions \
+                 are converted by `segbench train --dataset`)",
                 at("actions")
             )))
         }

@@ -14,6 +14,8 @@ pub mod collect;
 pub mod eval_cmd;
 pub mod plot;
 pub mod progress;
+pub mod regress;
+pub mod robomimic_import;
 pub mod sweep;
 pub mod table;
 pub mod tasks_cmd;

@@ -61,8 +61,10 @@ enum Cmd {
         /// Task id (checked against the dataset).
         #[arg(long)]
         task: Option<String>,
-        /// Demo file (robomimic-layout HDF5).
-        #[arg(long)]
+        /// Demo file (robomimic-layout HDF5): segbench's own (`collect`), or a real robomimic
+        /// low-dim dataset (Lift / PickPlaceCan / NutAssemblySquare, 7-d OSC_POSE actions),
+        /// converted on load. `--dataset` is the same flag.
+        #[arg(long, visible_alias = "dataset")]
         demos: PathBuf,
         /// Use only the first N demos.
         #[arg(long)]
@@ -156,16 +158,14 @@ enum Cmd {
         #[arg(long)]
         recon_variant: Option<String>,
     },
+    /// Run a sweep and check its success rates against a committed reference CSV (fails on a
+    /// significant drop); `--update` rewrites the reference.
+    Regress(segbench::regress::RegressArgs),
     /// List registered policies.
     Policies,
-    /// Measure performance (benchmarks, not tests).
-    Bench {
-        /// What to measure: `envs`.
-        what: String,
-        /// Episodes per task for `envs`.
-        #[arg(long, default_value_t = 5)]
-        episodes: u64,
-    },
+    /// Measure performance (benchmarks, not tests): env steps/s, policy training samples/s
+    /// and per-control-step latency, against a PyTorch reference when one is installed.
+    Bench(segbench::bench::cli::BenchArgs),
 }
 
 fn main() -> Result<()> {
@@ -322,34 +322,14 @@ fn main() -> Result<()> {
             &extra_x,
             recon_variant.as_deref(),
         )?),
+        Cmd::Regress(args) => Ok(segbench::regress::cli(&args, cli.threads.max(1))?),
         Cmd::Policies => {
             for p in segbench_policies::registry::POLICIES {
                 println!("{:10} {}", p.name, p.about);
             }
             Ok(())
         }
-        Cmd::Bench { what, episodes } => match what.as_str() {
-            "envs" => {
-                let (ok, failed) =
-                    segbench::bench::bench_envs(segbench_envs::registry::Backend::Native, episodes);
-                println!("| task | steps timed | control steps/s (1 thread) | reset ms |");
-                println!("|---|---:|---:|---:|");
-                for b in &ok {
-                    println!(
-                        "| {} | {} | {:.0} | {:.2} |",
-                        b.id, b.steps, b.steps_per_s, b.reset_ms
-                    );
-                }
-                for (id, e) in &failed {
-                    eprintln!("{id}: {e}");
-                }
-                if !failed.is_empty() {
-                    bail!("{} task(s) failed to benchmark", failed.len());
-                }
-                Ok(())
-            }
-            other => bail!("unknown bench target `{other}` (accepted: envs)"),
-        },
+        Cmd::Bench(args) => Ok(segbench::bench::cli::run(&args, cli.threads.max(1))?),
     }
 }
 

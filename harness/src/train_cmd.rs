@@ -2,7 +2,9 @@
 //!
 //! Writes `<out>/model.safetensors`, its JSON sidecar, and `<out>/train_info.json` with the
 //! fully resolved config and a summary; `--dump-recon` adds the per-sample DDIM
-//! reconstruction RMSE as CSV (the paper's threshold statistics).
+//! reconstruction RMSE as CSV (the paper's threshold statistics). The demo file may be
+//! segbench's own or a real robomimic low-dim dataset (7-d OSC_POSE actions), told apart by
+//! the action width and converted on load by [`crate::robomimic_import`].
 
 use std::path::{Path, PathBuf};
 
@@ -13,6 +15,7 @@ use segbench_policies::segdiff::TrainEpisode;
 
 use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::HarnessError;
+use crate::robomimic_import::{self, ImportReport};
 
 /// What to train.
 #[derive(Debug, Clone)]
@@ -44,12 +47,13 @@ pub fn weights_path(out: &Path) -> PathBuf {
     out.join("model.safetensors")
 }
 
-/// Reads demos as the policies see them, returning them with the task id and dataset.
+/// Reads demos (either format) as the policies see them, returning them with the dataset
+/// and, for a converted robomimic file, the import report.
 pub fn load_episodes(
     path: &Path,
     max_demos: Option<usize>,
-) -> Result<(Vec<TrainEpisode>, Dataset), HarnessError> {
-    let ds = Dataset::open(path)?;
+) -> Result<(Vec<TrainEpisode>, Dataset, Option<ImportReport>), HarnessError> {
+    let (ds, import) = robomimic_import::open_any(path)?;
     let n = max_demos.unwrap_or(ds.demos.len()).min(ds.demos.len());
     let episodes = ds.demos[..n]
         .iter()
@@ -58,14 +62,16 @@ pub fn load_episodes(
             actions: d.actions.clone(),
         })
         .collect();
-    Ok((episodes, ds))
+    Ok((episodes, ds, import))
 }
 
-/// The task id recorded in a dataset (`env_args.env_name`).
+/// The segbench task id recorded in a dataset: `env_args.segbench_id` (written by the Python
+/// bridge and the robomimic importer, whose `env_name` is robosuite's, e.g. `Lift`), else
+/// `env_args.env_name` (native tasks write their id there).
 pub fn dataset_task(ds: &Dataset) -> Option<String> {
-    ds.env_args
-        .get("env_name")
-        .and_then(|v| v.as_str())
+    ["segbench_id", "env_name"]
+        .iter()
+        .find_map(|k| ds.env_args.get(*k).and_then(|v| v.as_str()))
         .map(str::to_string)
 }
 
@@ -75,7 +81,7 @@ pub fn train(
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<serde_json::Value, HarnessError> {
     let entry = registry::lookup(&job.policy).map_err(|e| policy_err(&job.policy, e))?;
-    let (episodes, ds) = load_episodes(&job.demos, job.max_demos)?;
+    let (episodes, ds, import) = load_episodes(&job.demos, job.max_demos)?;
     let task = match (dataset_task(&ds), &job.task) {
         (Some(d), Some(t)) if !d.starts_with(t.as_str()) => {
             return Err(HarnessError::Invalid {
@@ -122,6 +128,8 @@ pub fn train(
         "policy": job.policy,
         "task": task,
         "demos": job.demos.display().to_string(),
+        "dataset_format": if import.is_some() { "robomimic" } else { "segbench" },
+        "import": import,
         "num_demos": episodes.len(),
         "dataset_sha256": hash,
         "seed": job.seed,

@@ -1,33 +1,52 @@
-//! Single-thread timings of the diffusion engine (not a test; numbers go into reports).
+//! Engine micro-benchmark and profiling target (not a test): one workload of one registry
+//! network in a tight loop, with no environments or policy bookkeeping around it, so that
+//! `perf record` sees only the engine.
 //!
-//! `cargo run --release -p segbench-policies --example engine_bench [reps] [--default-purge]`
+//! `cargo run --release -p segbench-policies --example engine_bench -- NET WHAT [BATCH] [REPS] [--default-purge]`
 //!
-//! Measures, on one compute thread with mimalloc as the allocator and mimalloc's memory
-//! purging switched off (`mi_option_purge_delay = -1`; `--default-purge` keeps mimalloc's
-//! default, which returns freed pages to the OS and re-faults them, ~1.5x slower here):
-//! DDPM training-step time at batch 64, batch-1 eval forward latency, and the
-//! SegDiff inference step (IS = 10 inversion of one buffer, then SS = 10 sampling of the
-//! batch-2 `[tau_rand; tau_prior]`), for the CI MLP, an ~0.8M-parameter MLP, the quick
-//! transformer and the paper-size transformer (horizon 25 + 2 memory tokens = 27 tokens,
-//! d 256, 4 layers, ff 1024). Medians over `reps` repetitions (default 15), as wall-clock
-//! time and as the thread's CPU time (which other load on the machine does not inflate).
+//! - NET: `segdiff-quick`, `segdiff-paper`, `dp-quick`, `dp-paper`, `act-quick`, `act-paper`
+//!   (the registry profiles' networks, shaped for reach_target: 11 observation values,
+//!   10-value encoded actions);
+//! - WHAT: `train` (one optimisation step at BATCH, default the profile's batch size:
+//!   DDPM epsilon MSE + AdamW (+ EMA) for SegDiff / DP, L1 + KL + AdamW for ACT),
+//!   `forward` (one evaluation forward pass at BATCH, default 1), or `dte` / `sample`
+//!   (SegDiff's control step: invert BATCH buffers with IS 10, then sample 2 x BATCH rows
+//!   with the profile's SS; `sample`: DP's, BATCH rows with SS).
+//!
+//! The full per-policy picture (real observations, every variant, batch 1 and 25, the
+//! PyTorch reference) is `segbench bench policies`; this example only isolates the engine.
+//! It prints the median wall-clock and thread-CPU time over REPS (default 10) runs after two
+//! warm-up runs. mimalloc is the allocator, with purging off (`mi_option_purge_delay = -1`)
+//! unless `--default-purge` (the default re-faults freed pages, ~1.5x slower here).
 
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use segbench_policies::common::{randn, OptimConfig};
-use segbench_policies::diffusion::{
-    concat_batches, Ddim, DiffusionConfig, DiffusionTrainer, TrainConfig,
-};
-use segbench_policies::nets::{MlpConfig, NetConfig, NetShape, NoiseModel, TransformerConfig};
+use segbench_core::ObsLayout;
+use segbench_policies::act::{kl_divergence, ActConfig, ActNet, ActTokens};
+use segbench_policies::codec::ENC_DIM;
+use segbench_policies::common::optim::Optimizer;
+use segbench_policies::common::{randn, ParamStore};
+use segbench_policies::diffusion::{concat_batches, Ddim, DiffusionTrainer};
+use segbench_policies::dp::DpConfig;
+use segbench_policies::nets::layers::Ctx;
+use segbench_policies::nets::{NetShape, NoiseModel};
+use segbench_policies::segdiff::SegDiffConfig;
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// `mi_option_purge_delay` in mimalloc v3's `mi_option_e` (libmimalloc-sys names no constant).
 const MI_OPTION_PURGE_DELAY: i32 = 15;
+/// reach_target's observation layout.
+const OBS: &[(&str, usize)] = &[
+    ("eef_pos", 3),
+    ("eef_quat", 4),
+    ("gripper", 1),
+    ("target_pos", 3),
+];
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -45,134 +64,139 @@ fn thread_cpu() -> f64 {
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
-/// Median (wall ms, CPU ms) of `reps` runs after `warmup` runs.
-fn time<F: FnMut()>(reps: usize, warmup: usize, mut f: F) -> (f64, f64) {
-    for _ in 0..warmup {
-        f();
+/// Median (wall ms, CPU ms) of `reps` runs after two warm-up runs.
+fn time<F: FnMut() -> segbench_policies::Result<()>>(
+    reps: usize,
+    mut f: F,
+) -> segbench_policies::Result<(f64, f64)> {
+    for _ in 0..2 {
+        f()?;
     }
     let (mut wall, mut cpu) = (Vec::new(), Vec::new());
     for _ in 0..reps {
         let (t0, c0) = (Instant::now(), thread_cpu());
-        f();
+        f()?;
         cpu.push(thread_cpu() - c0);
         wall.push(t0.elapsed().as_secs_f64());
     }
-    (median(wall) * 1e3, median(cpu) * 1e3)
+    Ok((median(wall) * 1e3, median(cpu) * 1e3))
 }
 
-fn fmt((wall, cpu): (f64, f64)) -> String {
-    if wall < 1.0 {
-        format!("{:.0} us (cpu {:.0})", wall * 1e3, cpu * 1e3)
-    } else {
-        format!("{wall:.2} ms (cpu {cpu:.2})")
-    }
+fn usage() -> ! {
+    eprintln!(
+        "usage: engine_bench NET WHAT [BATCH] [REPS] [--default-purge]\n  NET: segdiff-quick | segdiff-paper | dp-quick | dp-paper | act-quick | act-paper\n  WHAT: train | forward | dte (SegDiff) | sample (DP)"
+    );
+    std::process::exit(2)
 }
 
 fn main() -> segbench_policies::Result<()> {
     segbench_policies::set_compute_threads(1)?;
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let default_purge = args.iter().any(|a| a == "--default-purge");
-    if !default_purge {
+    if !args.iter().any(|a| a == "--default-purge") {
         // SAFETY: setting a mimalloc option is thread-safe and takes effect immediately.
         unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
     }
-    let reps: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(15);
+    let pos: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
+    let (Some(net), Some(what)) = (pos.first(), pos.get(1)) else {
+        usage()
+    };
+    let (policy, size) = net.split_once('-').unwrap_or_else(|| usage());
+    let batch: Option<usize> = pos.get(2).and_then(|s| s.parse().ok());
+    let reps: usize = pos.get(3).and_then(|s| s.parse().ok()).unwrap_or(10);
     let dev = Device::Cpu;
-    let shape = NetShape {
-        horizon: 25,
-        action_dim: 10,
-        cond_dim: 20,
-        cond_tokens: 1,
-    };
-    let paper4 = TransformerConfig {
-        n_layer: 4,
-        ..TransformerConfig::paper()
-    };
-    let nets = [
-        (
-            "mlp 3x256 (CI default)",
-            NetConfig::Mlp(MlpConfig::default()),
-        ),
-        (
-            "mlp 3x512",
-            NetConfig::Mlp(MlpConfig {
-                hidden: vec![512, 512, 512],
-                ..MlpConfig::default()
-            }),
-        ),
-        (
-            "transformer quick (d64, 2 layers)",
-            NetConfig::Transformer(TransformerConfig::quick()),
-        ),
-        (
-            "transformer paper d256 4 layers ff1024, no dropout",
-            NetConfig::Transformer(TransformerConfig {
-                p_drop_attn: 0.0,
-                ..paper4.clone()
-            }),
-        ),
-        (
-            "transformer paper d256 4 layers ff1024, dropout 0.3",
-            NetConfig::Transformer(paper4),
-        ),
-    ];
-    let diffusion = DiffusionConfig::default();
-    let ddim = Ddim::new(&diffusion)?;
-    println!(
-        "threads {}, mimalloc purge {}, shape T {} D {} C {}, reps {reps}",
-        segbench_policies::common::compute_threads(),
-        if default_purge { "default" } else { "off" },
-        shape.horizon,
-        shape.action_dim,
-        shape.cond_dim
-    );
-    for (name, cfg) in nets {
-        let train = TrainConfig {
-            optim: OptimConfig {
-                lr_warmup_steps: 0,
-                ..OptimConfig::default()
-            },
-            ..TrainConfig::default()
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let layout = ObsLayout::from_sizes(OBS);
+    let obs_dim = layout.dim();
+    let (wall, cpu, params) = if policy == "act" {
+        let c = ActConfig::profile(size)?;
+        let tokens = ActTokens::from_layout(&layout, obs_dim, c.chunk_size)?;
+        let mut store = ParamStore::new(&dev);
+        let net = ActNet::new(&c.net, &tokens, &mut store.builder(0))?;
+        let b = batch.unwrap_or(if *what == "train" { c.batch_size } else { 1 });
+        let obs = randn(&mut rng, &[b, obs_dim], &dev)?;
+        let (w, cp) = match what.as_str() {
+            "forward" => {
+                let z = Tensor::zeros((b, c.net.latent_dim), DType::F32, &dev)?;
+                time(reps, || net.decode(&obs, &z, &mut Ctx::Eval).map(|_| ()))?
+            }
+            "train" => {
+                let prop = randn(&mut rng, &[b, tokens.proprio_dim()], &dev)?;
+                let act = randn(&mut rng, &[b, c.chunk_size, ENC_DIM], &dev)?;
+                let mut opt = Optimizer::new(&c.optim, &store, 1000)?;
+                let mut train_rng = ChaCha8Rng::seed_from_u64(1);
+                time(reps, || {
+                    let (mu, logvar) = net.encode(&prop, &act, &mut Ctx::Train(&mut train_rng))?;
+                    let eps = randn(&mut train_rng, &[b, c.net.latent_dim], &dev)?;
+                    let z = (&mu + (logvar.clone() * 0.5)?.exp()?.mul(&eps)?)?;
+                    let pred = net.decode(&obs, &z, &mut Ctx::Train(&mut train_rng))?;
+                    let l1 = (pred - &act)?.abs()?.mean_all()?;
+                    let loss = (&l1 + (kl_divergence(&mu, &logvar)? * c.kl_weight)?)?;
+                    loss.to_scalar::<f32>()?;
+                    opt.backward_step(&loss).map(|_| ())
+                })?
+            }
+            _ => usage(),
         };
-        let mut tr = DiffusionTrainer::for_net(&cfg, &shape, &diffusion, &train, 1000, &dev)?;
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let x64 =
-            randn(&mut rng, &[64, shape.horizon, shape.action_dim], &dev)?.clamp(-1f32, 1f32)?;
-        let c64 = randn(&mut rng, &[64, shape.cond_dim], &dev)?;
-        let step_ms = time(reps, 3, || {
-            tr.train_step(&x64, &c64).expect("train step");
-        });
-        let net = tr.eval_net();
-        let x1 = x64.narrow(0, 0, 1)?;
-        let c1 = c64.narrow(0, 0, 1)?;
-        let t1 = Tensor::full(50f32, 1, &dev)?;
-        let fwd_ms = time(reps * 4, 5, || {
-            net.forward(&x1, &t1, &c1).expect("forward");
-        });
-        let c2 = concat_batches(&[&c1, &c1])?;
-        let noise = randn(&mut rng, &[1, shape.horizon, shape.action_dim], &dev)?;
-        let sample_ms = time(reps, 2, || {
-            let both = concat_batches(&[&noise, &x1]).expect("concat");
-            ddim.sample(&both, 10, |x, t| net.forward(x, t, &c2))
-                .expect("sample");
-        });
-        let segdiff_ms = time(reps, 2, || {
-            let prior = ddim
-                .invert(&x1, 10, |x, t| net.forward(x, t, &c1))
-                .expect("invert");
-            let both = concat_batches(&[&noise, &prior]).expect("concat");
-            ddim.sample(&both, 10, |x, t| net.forward(x, t, &c2))
-                .expect("sample");
-        });
-        println!(
-            "{name}: {:.2}M params\n  train step b64 {} | forward b1 {} | DDIM SS10 b2 {} | \
-             IS10 b1 + SS10 b2 {}",
-            tr.params().num_elements() as f64 / 1e6,
-            fmt(step_ms),
-            fmt(fwd_ms),
-            fmt(sample_ms),
-            fmt(segdiff_ms),
-        );
-    }
+        (w, cp, store.num_elements())
+    } else {
+        let (net_cfg, horizon, diffusion, train, bs, ss) = match policy {
+            "segdiff" => {
+                let c = SegDiffConfig::profile(size)?;
+                let ss = c.inference.sampling_steps;
+                (c.net, c.interp_len, c.diffusion, c.train, c.batch_size, ss)
+            }
+            "dp" => {
+                let c = DpConfig::profile(size)?;
+                let ss = c.inference.sampling_steps;
+                (c.net, c.horizon, c.diffusion, c.train, c.batch_size, ss)
+            }
+            _ => usage(),
+        };
+        let shape = NetShape {
+            horizon,
+            action_dim: ENC_DIM,
+            cond_dim: obs_dim,
+            cond_tokens: 1,
+        };
+        let mut tr = DiffusionTrainer::for_net(&net_cfg, &shape, &diffusion, &train, 1000, &dev)?;
+        let ddim = Ddim::new(&diffusion)?;
+        let b = batch.unwrap_or(if *what == "train" { bs } else { 1 });
+        let x = randn(&mut rng, &[b, horizon, ENC_DIM], &dev)?.clamp(-1f32, 1f32)?;
+        let c = randn(&mut rng, &[b, obs_dim], &dev)?;
+        let (w, cp) = match what.as_str() {
+            "train" => time(reps, || tr.train_step(&x, &c).map(|_| ()))?,
+            "forward" => {
+                let t = Tensor::full(10f32, b, &dev)?;
+                let net = tr.eval_net();
+                time(reps, || net.forward(&x, &t, &c).map(|_| ()))?
+            }
+            "dte" => {
+                let net = tr.eval_net();
+                let c2 = concat_batches(&[&c, &c])?;
+                time(reps, || {
+                    let prior = ddim.invert(&x, 10, |x, t| net.forward(x, t, &c))?;
+                    let noise = randn(&mut rng, &[b, horizon, ENC_DIM], &dev)?;
+                    let both = concat_batches(&[&noise, &prior])?;
+                    ddim.sample(&both, ss, |x, t| net.forward(x, t, &c2))
+                        .map(|_| ())
+                })?
+            }
+            "sample" => {
+                let net = tr.eval_net();
+                time(reps, || {
+                    let noise = randn(&mut rng, &[b, horizon, ENC_DIM], &dev)?;
+                    ddim.sample(&noise, ss, |x, t| net.forward(x, t, &c))
+                        .map(|_| ())
+                })?
+            }
+            _ => usage(),
+        };
+        (w, cp, tr.params().num_elements())
+    };
+    println!(
+        "{net} {what} batch {}: {:.2}M params, median {wall:.2} ms wall, {cpu:.2} ms CPU ({reps} reps)",
+        batch.map_or("default".to_string(), |b| b.to_string()),
+        params as f64 / 1e6
+    );
     Ok(())
 }

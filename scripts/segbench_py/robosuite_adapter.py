@@ -28,6 +28,11 @@ Choices, and why:
 * Perturbation (Lift and Can, ``perturb=True``): once per episode, at a seeded step, the object
   is teleported on the table / in its bin to a seeded pose away from the gripper, provided it
   still rests where it was (never out of, or into, the fingers).
+* ``control="delta"`` runs the controller the way robomimic's datasets were recorded: OSC_POSE
+  deltas in the world frame, relative to the achieved grip-site pose, ``[-1, 1]`` scaled by
+  ``output_max`` (0.05 m, 0.5 rad). The env still takes segbench's absolute action and turns it
+  into that 7-d command (clipped to ``[-1, 1]`` as robosuite clips it), keeping the command in
+  ``last_command``; ``robomimic_export`` uses this to write robomimic-style delta datasets.
 """
 
 import json
@@ -84,11 +89,17 @@ PERTURB_CLEARANCE = 0.11
 _PERTURB_STREAM = 0x5E6B
 
 
-def controller_config():
-    """Panda OSC_POSE composite config with absolute world-frame goals."""
+# Controller modes: segbench's absolute goals, or robomimic's deltas (see the module docs).
+CONTROLS = ("absolute", "delta")
+
+
+def controller_config(control="absolute"):
+    """Panda OSC_POSE composite config with world-frame goals, absolute or delta."""
+    if control not in CONTROLS:
+        raise ValueError(f"unknown control {control!r}; known: {', '.join(CONTROLS)}")
     cfg = load_composite_controller_config(controller="BASIC", robot="Panda")
     arm = dict(cfg["body_parts"]["right"])
-    arm["input_type"] = "absolute"
+    arm["input_type"] = control
     arm["input_ref_frame"] = "world"
     cfg["body_parts"] = {"right": arm}
     return cfg
@@ -109,9 +120,10 @@ class RobosuiteEnv:
         task: ``"lift"``, ``"can"`` or ``"square"``.
         perturb: move the object once mid-episode (Lift and Can only).
         horizon: episode length in control steps; default robomimic's 400.
+        control: ``"absolute"`` (default) or ``"delta"`` (robomimic's controller inputs).
     """
 
-    def __init__(self, task, perturb=False, horizon=None):
+    def __init__(self, task, perturb=False, horizon=None, control="absolute"):
         if task not in TASKS:
             raise ValueError(f"unknown robosuite task {task!r}; known: {', '.join(sorted(TASKS))}")
         info = TASKS[task]
@@ -122,15 +134,20 @@ class RobosuiteEnv:
         horizon = info.horizon if horizon is None else int(horizon)
         if horizon <= 0:
             raise ValueError(f"horizon must be positive, got {horizon}")
+        if control not in CONTROLS:
+            raise ValueError(f"unknown control {control!r}; known: {', '.join(CONTROLS)}")
         self.task = task
         self.perturb = bool(perturb)
+        self.control = control
+        # The 7-d command of the latest step, as the controller received it.
+        self.last_command = None
         self.max_episode_steps = horizon
         self.control_hz = float(CONTROL_HZ)
         # Demo collection turns this off so demonstrations run to the expert's last keypose.
         self.terminate_on_success = True
         self._env_kwargs = dict(
             robots="Panda",
-            controller_configs=controller_config(),
+            controller_configs=controller_config(control),
             has_renderer=False,
             has_offscreen_renderer=False,
             use_camera_obs=False,
@@ -198,7 +215,8 @@ class RobosuiteEnv:
             raise ValueError(f"non-finite action component {bad}: {a[bad]}")
         if self._perturb_step is not None and self._steps == self._perturb_step:
             self._perturbed = self._move_object()
-        raw, _, _, _ = self.env.step(self._to_controller(a))
+        self.last_command = self._to_controller(a)
+        raw, _, _, _ = self.env.step(self.last_command)
         self._last_raw = raw
         self._steps += 1
         success = bool(self.env._check_success())
@@ -238,6 +256,7 @@ class RobosuiteEnv:
                 "task": self.task,
                 "perturb": self.perturb,
                 "action": "absolute eef pose [x,y,z,qx,qy,qz,qw,gripper 0..1]",
+                "control": self.control,
                 "obs_keys": list(OBS_KEYS),
             },
         }
@@ -321,12 +340,39 @@ class RobosuiteEnv:
     def _flatten(self, raw):
         return np.concatenate([np.asarray(raw[_RAW_KEY.get(k, k)], dtype=np.float64).reshape(-1) for k in OBS_KEYS])
 
+    def hand_to_site(self):
+        """Rotation (3x3) from the hand body's frame to the grip site's, constant per robot."""
+        return self._hand_to_site.copy()
+
+    def site_pose(self):
+        """Grip-site position and rotation matrix: the frame the controller moves."""
+        sid = self.env.robots[0].eef_site_id["right"]
+        sim = self.env.sim
+        return np.array(sim.data.site_xpos[sid]), np.array(sim.data.site_xmat[sid]).reshape(3, 3)
+
     def _to_controller(self, a):
-        """Absolute hand pose + gripper 0..1 -> robosuite's [pos, site rotvec, gripper -1..1]."""
+        """Absolute hand pose + gripper 0..1 -> the controller's 7-d input.
+
+        Absolute: ``[pos, site rotvec, gripper -1..1]``. Delta: the change from the grip
+        site's current pose to the target, world frame, divided by ``output_max`` and clipped
+        to ``[-1, 1]`` (rotation as the world-frame rotation vector taking the site's current
+        orientation to the target's, ``R_target = R(delta) @ R_site``).
+        """
         site = rot.to_matrix(a[3:7]) @ self._hand_to_site
-        rotvec = rot.Rotation.from_matrix(site).as_rotvec()
         grip = 2.0 * float(np.clip(a[7], 0.0, 1.0)) - 1.0
-        return np.concatenate([a[0:3], rotvec, [grip]])
+        if self.control == "absolute":
+            rotvec = rot.Rotation.from_matrix(site).as_rotvec()
+            return np.concatenate([a[0:3], rotvec, [grip]])
+        arm = self.env.robots[0].part_controllers["right"]
+        out_max = np.asarray(arm.output_max, dtype=np.float64)
+        # After a step, MuJoCo's site poses are those of the last substep's start (step2
+        # integrates after computing them); the controller re-runs the kinematics before it
+        # reads the pose a delta applies to, so do the same (forward changes no state).
+        self.env.sim.forward()
+        pos, cur = self.site_pose()
+        d_rot = rot.Rotation.from_matrix(site @ cur.T).as_rotvec()
+        delta = np.concatenate([a[0:3] - pos, d_rot]) / out_max
+        return np.concatenate([np.clip(delta, -1.0, 1.0), [grip]])
 
     def _perturb_region(self):
         """Axis-aligned xy box the object may be moved into."""

@@ -312,7 +312,8 @@ impl CustomOp3 for LinearOp {
         for _ in 0..rows {
             out.extend_from_slice(b);
         }
-        if rows > 0 && n > 0 {
+        // Few rows (inference): a dot-product kernel that does not repack W (see skinny).
+        if rows > 0 && n > 0 && !crate::nets::skinny::linear_rows(x, w, &mut out, rows, n, k) {
             let threads = candle_core::utils::get_num_threads();
             let par = if threads > 1 {
                 gemm::Parallelism::Rayon(threads)

@@ -10,6 +10,7 @@
 pub mod fused;
 pub mod layers;
 pub mod mlp;
+mod skinny;
 pub mod transformer;
 
 use candle_core::Tensor;
@@ -30,7 +31,11 @@ pub trait NoiseModel {
 
     /// Inference: `x` `(B, T, D)`, `timesteps` `(B,)` f32, `cond` `(B, C)` -> eps `(B, T, D)`.
     /// No dropout. Off the CPU it uses candle's fused LayerNorm/softmax kernels, which are
-    /// not differentiable: train with [`forward_train`](NoiseModel::forward_train).
+    /// not differentiable: train with [`forward_train`](NoiseModel::forward_train). The
+    /// result is detached from the autograd graph: the weights are `Var`s, so an attached
+    /// epsilon would keep every activation of the pass alive, and a DDIM loop chains its
+    /// steps through `x`, so a whole sampling run's activations (17 GB for SegDiff's paper
+    /// net at 25 environments, SS 50) would live until its output is dropped.
     fn forward(&self, x: &Tensor, timesteps: &Tensor, cond: &Tensor) -> Result<Tensor>;
 
     /// Training: differentiable everywhere, dropout masks drawn from `rng`.
@@ -167,10 +172,11 @@ impl NoiseModel for NoiseNet {
     }
 
     fn forward(&self, x: &Tensor, timesteps: &Tensor, cond: &Tensor) -> Result<Tensor> {
-        match self {
+        let eps = match self {
             NoiseNet::Mlp(n) => n.forward_ctx(x, timesteps, cond, &mut Ctx::Eval),
             NoiseNet::Transformer(n) => n.forward_ctx(x, timesteps, cond, &mut Ctx::Eval),
-        }
+        }?;
+        Ok(eps.detach())
     }
 
     fn forward_train(
@@ -194,7 +200,9 @@ macro_rules! impl_noise_model {
                 <$t>::shape(self)
             }
             fn forward(&self, x: &Tensor, timesteps: &Tensor, cond: &Tensor) -> Result<Tensor> {
-                self.forward_ctx(x, timesteps, cond, &mut Ctx::Eval)
+                Ok(self
+                    .forward_ctx(x, timesteps, cond, &mut Ctx::Eval)?
+                    .detach())
             }
             fn forward_train(
                 &self,

@@ -1,7 +1,9 @@
-//! `segbench bench`: throughput and latency measurements (benchmarks, never tests).
+//! Environment throughput: control steps per second of every registered task.
 //!
-//! Environment throughput is measured by replaying recorded expert actions, so the number
-//! is the cost of `Env::step` alone (physics substeps, observation), not of the expert.
+//! Throughput is measured by replaying recorded expert actions, so the number is the cost
+//! of `Env::step` alone (physics substeps, observation), not of the expert. The same code
+//! times native rapier3d tasks and robosuite tasks through the pyo3 bridge (feature
+//! `python`), so the two backends are comparable on one machine.
 
 use std::time::Instant;
 
@@ -12,16 +14,26 @@ use crate::error::HarnessError;
 use crate::tasks_cmd::run_expert;
 
 /// Environment throughput of one task.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EnvBench {
     /// Task id.
     pub id: String,
+    /// `native` or `python`.
+    pub backend: String,
     /// Control steps timed.
     pub steps: usize,
     /// Control steps per second on one thread.
     pub steps_per_s: f64,
     /// Mean reset time in milliseconds.
     pub reset_ms: f64,
+}
+
+/// The report name of a backend.
+pub fn backend_name(backend: Backend) -> &'static str {
+    match backend {
+        Backend::Native => "native",
+        Backend::Python => "python",
+    }
 }
 
 /// Replays the expert's actions of `episodes` demo seeds and times `step` and `reset`.
@@ -49,6 +61,7 @@ pub fn bench_env(env: &mut dyn Env, episodes: u64) -> Result<EnvBench, HarnessEr
     }
     Ok(EnvBench {
         id: env.spec().id.clone(),
+        backend: String::new(),
         steps,
         steps_per_s: steps as f64 / step_s.max(1e-9),
         reset_ms: reset_s * 1e3 / recorded.len().max(1) as f64,
@@ -65,7 +78,10 @@ pub fn bench_envs(backend: Backend, episodes: u64) -> (Vec<EnvBench>, Vec<(Strin
             .map_err(HarnessError::from)
             .and_then(|mut env| bench_env(env.as_mut(), episodes));
         match res {
-            Ok(b) => ok.push(b),
+            Ok(mut b) => {
+                b.backend = backend_name(backend).to_string();
+                ok.push(b)
+            }
             Err(e) => failed.push((t.id.to_string(), e)),
         }
     }

@@ -1,0 +1,16 @@
+//! `segbench bench`: throughput and latency measurements (benchmarks, never tests).
+//!
+//! [`envs`] times `Env::step` of every task (native, and robosuite through pyo3 when built
+//! with the `python` feature); [`policies`] times training and per-control-step inference
+//! of SegDiff, DP and ACT at the registry's network sizes on real observations;
+//! [`reference`](mod@reference) hands the same networks to the PyTorch script and computes
+//! segbench / PyTorch ratios; [`report`] writes the Markdown and JSON report with the
+//! machine it ran on; [`cli`] is the subcommand.
+
+pub mod cli;
+pub mod envs;
+pub mod policies;
+pub mod reference;
+pub mod report;
+
+pub use envs::{bench_env, bench_envs, EnvBench};

@@ -1,0 +1,916 @@
+//! Policy performance: training throughput and per-control-step inference latency of
+//! SegDiff, DP and ACT at the registry's `quick` and `paper` network sizes.
+//!
+//! Everything runs through the code a real run uses: expert demos of a native task are
+//! collected in-process, each policy is trained for a handful of steps with its own
+//! training function (the step times come from its progress reports, one per step), the
+//! checkpoint is saved and loaded back through the policy registry with the inference
+//! overrides of each variant (SegDiff DTE at IS 10 / SS 50 and IS 10 / SS 10, DP with and
+//! without temporal ensembling, ACT), and the policy then drives `batch` environments in
+//! lockstep on real observations while every `Policy::act` call is timed (wall clock and
+//! the thread's CPU time, which other load on a shared machine inflates much less).
+//! SegDiff's own telemetry splits each step like the paper's efficiency table
+//! (interpolation, inversion, sampling, total). The weights are far from converged; that
+//! does not change the compute, and the report records how many DTE rows were really
+//! inverted, so a run that never built a buffer is visible. The same loops, minus the
+//! policy bookkeeping, run in PyTorch from the spec this module emits
+//! ([`super::reference`]).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::Device;
+use serde::{Deserialize, Serialize};
+
+use segbench_core::{Env, ObsHistory, ObsLayout, Policy, Telemetry};
+use segbench_policies::act::{train_act, ActConfig};
+use segbench_policies::cond_model::TrainProgress;
+use segbench_policies::dp::{train_dp, DpConfig};
+use segbench_policies::registry;
+use segbench_policies::segdiff::{train_segdiff, SegDiffConfig, TrainEpisode};
+
+use crate::error::HarnessError;
+use crate::tasks_cmd::run_expert_with;
+use crate::train_cmd::policy_err;
+
+/// Network sizes the bench knows (the registry's profiles).
+pub const SIZES: &[&str] = &["quick", "paper"];
+/// Policies the bench knows.
+pub const POLICIES: &[&str] = &["segdiff", "dp", "act"];
+/// Progress is reported once per training step up to this many steps (the policies report
+/// every `max(steps / 50, 1)` steps), so per-step times need at most this many in total.
+pub const MAX_TRAIN_STEPS: u64 = 50;
+/// Training samples whose DDIM reconstruction RMSE SegDiff measures after training (its
+/// delta statistics); few, because that pass is not what is being timed.
+const RECON_SAMPLES: usize = 8;
+/// SegDiff's segment-end distance during the bench (metres): small enough that no segment
+/// ends, so DTE inverts on every step that has a buffer.
+const NEVER_ARRIVE_M: f64 = 1e-6;
+/// Env seed of the first benchmark episode (evaluation seeds, disjoint from demo seeds).
+const SEED_BASE: u64 = 100_000;
+
+/// What to measure.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyBenchConfig {
+    /// Native task whose expert demos train the policies and whose envs they drive.
+    pub task: String,
+    /// Successful expert demos to collect (demo seeds 0..).
+    pub demos: usize,
+    /// Network sizes (`quick`, `paper`).
+    pub sizes: Vec<String>,
+    /// Policies (`segdiff`, `dp`, `act`).
+    pub policies: Vec<String>,
+    /// Environments stepped in lockstep (policy batch sizes).
+    pub batches: Vec<usize>,
+    /// Control steps run before timing starts.
+    pub warmup: usize,
+    /// Timing stops once at least this many full-batch predictions were timed and either
+    /// `budget_s` passed or `max_iters` control steps were timed.
+    pub min_iters: usize,
+    /// See `min_iters`.
+    pub max_iters: usize,
+    /// Seconds of timed control steps per measurement (see `min_iters`).
+    pub budget_s: f64,
+    /// Training steps run before timing starts (>= 1: the first timed step is measured
+    /// from the end of the last warm-up step).
+    pub train_warmup: u64,
+    /// Training steps timed.
+    pub train_steps: u64,
+    /// Compute threads (the process's `--threads`; the PyTorch reference uses the same).
+    pub threads: usize,
+}
+
+impl Default for PolicyBenchConfig {
+    fn default() -> Self {
+        PolicyBenchConfig {
+            task: "reach_target".into(),
+            demos: 10,
+            sizes: SIZES.iter().map(|s| s.to_string()).collect(),
+            policies: POLICIES.iter().map(|s| s.to_string()).collect(),
+            batches: vec![1, 25],
+            warmup: 1,
+            min_iters: 2,
+            max_iters: 200,
+            budget_s: 2.0,
+            train_warmup: 1,
+            train_steps: 3,
+            threads: 1,
+        }
+    }
+}
+
+fn invalid(what: &str, value: impl ToString, accepted: impl Into<String>) -> HarnessError {
+    HarnessError::Invalid {
+        what: what.into(),
+        value: value.to_string(),
+        accepted: accepted.into(),
+    }
+}
+
+impl PolicyBenchConfig {
+    /// Checks every field, naming the bad value.
+    pub fn validate(&self) -> Result<(), HarnessError> {
+        for s in &self.sizes {
+            if !SIZES.contains(&s.as_str()) {
+                return Err(invalid("bench size", s, SIZES.join(", ")));
+            }
+        }
+        for p in &self.policies {
+            if !POLICIES.contains(&p.as_str()) {
+                return Err(invalid("bench policy", p, POLICIES.join(", ")));
+            }
+        }
+        if self.sizes.is_empty() || self.policies.is_empty() {
+            return Err(invalid(
+                "bench sizes / policies",
+                "an empty list",
+                "at least one of each",
+            ));
+        }
+        if self.batches.is_empty() || self.batches.contains(&0) {
+            return Err(invalid(
+                "bench batches",
+                format!("{:?}", self.batches),
+                "a non-empty list of positive batch sizes",
+            ));
+        }
+        if self.demos == 0 {
+            return Err(invalid("bench demos", 0, "1 or more"));
+        }
+        if self.min_iters == 0 || self.max_iters < self.min_iters {
+            return Err(invalid(
+                "bench min_iters / max_iters",
+                format!("{} / {}", self.min_iters, self.max_iters),
+                "1 <= min_iters <= max_iters",
+            ));
+        }
+        if !(self.budget_s >= 0.0 && self.budget_s.is_finite()) {
+            return Err(invalid(
+                "bench budget_s",
+                self.budget_s,
+                "a finite number >= 0",
+            ));
+        }
+        if self.train_warmup == 0
+            || self.train_steps == 0
+            || self.train_warmup + self.train_steps > MAX_TRAIN_STEPS
+        {
+            return Err(invalid(
+                "bench train_warmup + train_steps",
+                format!("{} + {}", self.train_warmup, self.train_steps),
+                format!("train_warmup >= 1, train_steps >= 1, sum <= {MAX_TRAIN_STEPS}"),
+            ));
+        }
+        if self.threads == 0 {
+            return Err(invalid("bench threads", 0, "1 or more"));
+        }
+        Ok(())
+    }
+}
+
+/// Timing statistics of one measured quantity (milliseconds).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LatencyStats {
+    /// Samples.
+    pub n: usize,
+    /// Mean wall time.
+    pub mean_ms: f64,
+    /// Median wall time (nearest rank).
+    pub p50_ms: f64,
+    /// 95th percentile wall time (nearest rank).
+    pub p95_ms: f64,
+    /// Mean CPU time of the measuring thread.
+    pub cpu_mean_ms: f64,
+}
+
+impl LatencyStats {
+    /// Statistics of paired wall / CPU samples; `None` without samples.
+    pub fn from_samples(wall_ms: &[f64], cpu_ms: &[f64]) -> Option<Self> {
+        if wall_ms.is_empty() {
+            return None;
+        }
+        let mut sorted = wall_ms.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let rank =
+            |p: f64| sorted[((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1];
+        Some(LatencyStats {
+            n: wall_ms.len(),
+            mean_ms: mean(wall_ms),
+            p50_ms: rank(0.5),
+            p95_ms: rank(0.95),
+            cpu_mean_ms: mean(cpu_ms),
+        })
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// This thread's CPU time in seconds (the compute runs on the calling thread at one
+/// compute thread; with more, the other threads' work is not counted).
+pub fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec and the clock id is a constant.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+/// What the PyTorch reference must run for an inference variant.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Workload {
+    /// Invert B buffers with IS steps, then sample `[noise; inverted]` (2B rows) with SS.
+    SegdiffDte {
+        /// IS.
+        inversion_steps: usize,
+        /// SS.
+        sampling_steps: usize,
+    },
+    /// Sample B noise rows with SS steps.
+    DpSample {
+        /// SS.
+        sampling_steps: usize,
+    },
+    /// One decoder pass of B observations (z = 0).
+    ActDecode,
+}
+
+impl Workload {
+    /// Stable key shared by the Rust report and the PyTorch results.
+    pub fn key(&self) -> String {
+        match self {
+            Workload::SegdiffDte {
+                inversion_steps,
+                sampling_steps,
+            } => format!("segdiff_dte_is{inversion_steps}_ss{sampling_steps}"),
+            Workload::DpSample { sampling_steps } => format!("dp_ss{sampling_steps}"),
+            Workload::ActDecode => "act".into(),
+        }
+    }
+}
+
+/// One inference variant of a policy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variant {
+    /// Short id (`dte_is10_ss50`, `wo_te`, `w_te`, `te`).
+    pub name: String,
+    /// Human label for tables.
+    pub label: String,
+    /// Inference overrides given to the registry's loader.
+    pub overrides: Vec<(String, String)>,
+    /// The computation of one prediction.
+    pub workload: Workload,
+}
+
+fn variant(name: &str, label: String, overrides: &[(&str, String)], workload: Workload) -> Variant {
+    Variant {
+        name: name.into(),
+        label,
+        overrides: overrides
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect(),
+        workload,
+    }
+}
+
+/// The variants of `policy` at `size`, in report order.
+pub fn variants(policy: &str, size: &str) -> Result<Vec<Variant>, HarnessError> {
+    Ok(match policy {
+        "segdiff" => [(10usize, 50usize), (10, 10)]
+            .iter()
+            .map(|&(is, ss)| {
+                variant(
+                    &format!("dte_is{is}_ss{ss}"),
+                    format!("DTE IS {is} / SS {ss}"),
+                    &[
+                        ("mode", "dte".into()),
+                        ("inversion_steps", is.to_string()),
+                        ("sampling_steps", ss.to_string()),
+                        // Segments never end (1 um), so every step after an episode's first
+                        // has a buffer and inverts: the steady-state DTE step, not one
+                        // thinned by an untrained net's predictions "arriving" early.
+                        ("delta_r", NEVER_ARRIVE_M.to_string()),
+                    ],
+                    Workload::SegdiffDte {
+                        inversion_steps: is,
+                        sampling_steps: ss,
+                    },
+                )
+            })
+            .collect(),
+        "dp" => {
+            let c = DpConfig::profile(size).map_err(|e| policy_err(policy, e))?;
+            let ss = c.inference.sampling_steps;
+            let ta = c.inference.n_action_steps;
+            vec![
+                variant(
+                    "wo_te",
+                    format!("w/o TE (SS {ss}, Ta {ta})"),
+                    &[("temporal_ensembling", "false".into())],
+                    Workload::DpSample { sampling_steps: ss },
+                ),
+                variant(
+                    "w_te",
+                    format!("w/ TE (SS {ss})"),
+                    &[("temporal_ensembling", "true".into())],
+                    Workload::DpSample { sampling_steps: ss },
+                ),
+            ]
+        }
+        "act" => vec![variant(
+            "te",
+            "exp. TE (m 0.01)".into(),
+            &[("temporal_ensembling", "true".into())],
+            Workload::ActDecode,
+        )],
+        other => return Err(invalid("bench policy", other, POLICIES.join(", "))),
+    })
+}
+
+/// Training throughput of one policy at one size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainBench {
+    /// Training batch (the profile's, capped at the number of samples).
+    pub batch: usize,
+    /// Training samples built from the demos.
+    pub train_samples: usize,
+    /// Warm-up steps (not timed).
+    pub warmup: u64,
+    /// Per-step timing of the timed steps.
+    pub step: LatencyStats,
+    /// `steps * batch / seconds`.
+    pub samples_per_s: f64,
+}
+
+/// The paper's efficiency-table split of a SegDiff control step (means, ms).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SegDiffSplit {
+    /// Resampling the remainder of the executed trajectory to L (all slots).
+    pub interp_ms: f64,
+    /// DDIM inversion of the buffers (one batch).
+    pub inversion_ms: f64,
+    /// DDIM sampling of `[tau_rand; tau_prior]` (one batch).
+    pub sampling_ms: f64,
+    /// The policy's own total of the prediction.
+    pub total_ms: f64,
+}
+
+/// Inference latency of one variant at one batch size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InferBench {
+    /// Variant id.
+    pub variant: String,
+    /// Variant label.
+    pub label: String,
+    /// Workload key (joins with the PyTorch results).
+    pub workload: String,
+    /// Environments in lockstep.
+    pub batch: usize,
+    /// Every timed `Policy::act` call (one control step of all environments).
+    pub control_step: LatencyStats,
+    /// Timed calls in which every slot predicted (what the PyTorch reference runs).
+    pub prediction: Option<LatencyStats>,
+    /// Mean of the policy's network time over those calls (SegDiff inversion + sampling,
+    /// DP sampling, ACT forward), the rest of `prediction` being policy bookkeeping.
+    pub network_ms: Option<f64>,
+    /// SegDiff only: the telemetry split over the full-batch predictions.
+    pub split: Option<SegDiffSplit>,
+    /// SegDiff only: fraction of predicted rows that had a buffer to invert.
+    pub inverted_fraction: Option<f64>,
+}
+
+/// Everything measured for one policy at one size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaseBench {
+    /// `policy/size`.
+    pub id: String,
+    /// Policy name.
+    pub policy: String,
+    /// Profile name.
+    pub size: String,
+    /// Parameter count of the network.
+    pub params: usize,
+    /// Training throughput.
+    pub train: TrainBench,
+    /// Inference rows, variant-major then batch.
+    pub inference: Vec<InferBench>,
+    /// What the PyTorch reference needs to rebuild the same network and loops.
+    pub torch_spec: serde_json::Value,
+}
+
+/// All policy measurements of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyBench {
+    /// The configuration measured.
+    pub config: PolicyBenchConfig,
+    /// Resolved task id.
+    pub task: String,
+    /// Demo episodes used and their total frames.
+    pub demo_frames: usize,
+    /// One entry per (policy, size), size-major.
+    pub cases: Vec<CaseBench>,
+}
+
+/// Collects `n` successful expert demos of `task` (seeds 0..), giving up after `2n + 20`.
+pub fn collect_demos(
+    task: &str,
+    n: usize,
+) -> Result<(Vec<TrainEpisode>, ObsLayout, String), HarnessError> {
+    let mut env = segbench_envs::registry::make(task)?;
+    let id = env.spec().id.clone();
+    let layout = env.spec().obs_layout.clone();
+    let mut out = Vec::with_capacity(n);
+    let max_attempts = 2 * n as u64 + 20;
+    for seed in 0..max_attempts {
+        if out.len() == n {
+            break;
+        }
+        let ep = run_expert_with(env.as_mut(), seed, true)?;
+        if ep.success {
+            out.push(TrainEpisode {
+                obs: ep.obs,
+                actions: ep.actions,
+            });
+        }
+    }
+    if out.len() < n {
+        return Err(invalid(
+            &format!("expert of {id}"),
+            format!("{} successes in {max_attempts} attempts", out.len()),
+            format!("{n} successful demos"),
+        ));
+    }
+    Ok((out, layout, id))
+}
+
+/// A progress report's step and the clocks when it arrived.
+struct Mark {
+    step: u64,
+    wall: Instant,
+    cpu: f64,
+}
+
+impl Mark {
+    fn now(p: TrainProgress) -> Self {
+        Mark {
+            step: p.step,
+            wall: Instant::now(),
+            cpu: thread_cpu_s(),
+        }
+    }
+}
+
+/// Per-step timing of the steps after `warmup` from per-step progress marks.
+fn train_timing(
+    marks: &[Mark],
+    warmup: u64,
+    batch: usize,
+    train_samples: usize,
+) -> Result<TrainBench, HarnessError> {
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    for w in marks.windows(2) {
+        if w[1].step > warmup {
+            if w[1].step != w[0].step + 1 {
+                return Err(invalid(
+                    "training progress",
+                    format!("reports at steps {} and {}", w[0].step, w[1].step),
+                    "one report per step",
+                ));
+            }
+            wall.push((w[1].wall - w[0].wall).as_secs_f64() * 1e3);
+            cpu.push((w[1].cpu - w[0].cpu) * 1e3);
+        }
+    }
+    let step = LatencyStats::from_samples(&wall, &cpu)
+        .ok_or_else(|| invalid("training progress", "no timed steps", "one report per step"))?;
+    let total_s: f64 = wall.iter().sum::<f64>() / 1e3;
+    Ok(TrainBench {
+        batch,
+        train_samples,
+        warmup,
+        samples_per_s: (wall.len() * batch) as f64 / total_s.max(1e-12),
+        step,
+    })
+}
+
+/// A trained checkpoint ready to be loaded per variant.
+struct Trained {
+    weights: PathBuf,
+    params: usize,
+    train: TrainBench,
+    torch_spec: serde_json::Value,
+}
+
+fn to_json<T: Serialize>(v: &T) -> serde_json::Value {
+    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+}
+
+/// Trains `policy` at `size` for `warmup + steps` steps and saves it under `dir`.
+fn train_policy(
+    policy: &str,
+    size: &str,
+    demos: &[TrainEpisode],
+    layout: &ObsLayout,
+    task: &str,
+    cfg: &PolicyBenchConfig,
+    dir: &Path,
+) -> Result<Trained, HarnessError> {
+    let total = cfg.train_warmup + cfg.train_steps;
+    let weights = dir.join(format!("{policy}-{size}.safetensors"));
+    let dev = Device::Cpu;
+    let hash = format!("bench:{task}:{}", demos.len());
+    let mut marks = Vec::new();
+    let err = |e| policy_err(policy, e);
+    let trained = match policy {
+        "segdiff" => {
+            let mut c = SegDiffConfig::profile(size).map_err(err)?;
+            c.train_steps = total;
+            c.recon.max_samples = RECON_SAMPLES;
+            let (model, _) = train_segdiff(demos, &c, task, layout, &hash, &dev, &mut |p| {
+                marks.push(Mark::now(p))
+            })
+            .map_err(err)?;
+            model.save(&weights).map_err(err)?;
+            let n = model.meta.train_samples;
+            Trained {
+                params: model.model.params.num_elements(),
+                train: train_timing(&marks, cfg.train_warmup, c.batch_size.min(n).max(1), n)?,
+                torch_spec: serde_json::json!({
+                    "net": to_json(&model.meta.model.net),
+                    "shape": to_json(&model.meta.model.shape),
+                    "diffusion": to_json(&model.meta.model.diffusion),
+                    "optim": to_json(&c.train.optim),
+                    "use_ema": c.train.use_ema,
+                    "ema": to_json(&c.train.ema),
+                }),
+                weights,
+            }
+        }
+        "dp" => {
+            let mut c = DpConfig::profile(size).map_err(err)?;
+            c.train_steps = total;
+            c.epochs = None;
+            let model = train_dp(demos, &c, task, layout, &hash, &dev, &mut |p| {
+                marks.push(Mark::now(p))
+            })
+            .map_err(err)?;
+            model.save(&weights).map_err(err)?;
+            let n = model.meta.train_samples;
+            Trained {
+                params: model.model.params.num_elements(),
+                train: train_timing(&marks, cfg.train_warmup, c.batch_size.min(n).max(1), n)?,
+                torch_spec: serde_json::json!({
+                    "net": to_json(&model.meta.model.net),
+                    "shape": to_json(&model.meta.model.shape),
+                    "diffusion": to_json(&model.meta.model.diffusion),
+                    "optim": to_json(&c.train.optim),
+                    "use_ema": c.train.use_ema,
+                    "ema": to_json(&c.train.ema),
+                }),
+                weights,
+            }
+        }
+        "act" => {
+            let mut c = ActConfig::profile(size).map_err(err)?;
+            c.train_steps = total;
+            let model = train_act(demos, &c, task, layout, &hash, &dev, &mut |p| {
+                marks.push(Mark::now(p))
+            })
+            .map_err(err)?;
+            model.save(&weights).map_err(err)?;
+            let n = model.meta.train_samples;
+            Trained {
+                params: model.params.num_elements(),
+                train: train_timing(&marks, cfg.train_warmup, c.batch_size.min(n).max(1), n)?,
+                torch_spec: serde_json::json!({
+                    "net": to_json(&c.net),
+                    "tokens": to_json(&model.meta.tokens),
+                    "kl_weight": c.kl_weight,
+                    "optim": to_json(&c.optim),
+                }),
+                weights,
+            }
+        }
+        other => return Err(invalid("bench policy", other, POLICIES.join(", "))),
+    };
+    Ok(trained)
+}
+
+/// What one timed `act` call did, read from the policy's telemetry.
+#[derive(Debug, Clone, PartialEq)]
+struct StepRecord {
+    wall_ms: f64,
+    cpu_ms: f64,
+    /// Slots that predicted in this call.
+    rows: usize,
+    /// Of those, slots that had a SegDiff buffer (so were inverted).
+    inverted: usize,
+    /// Network time of the prediction (policy telemetry), if any.
+    network_ms: Option<f64>,
+    /// SegDiff split `[interp, inversion, sampling, total]`.
+    split: Option<[f64; 4]>,
+}
+
+impl StepRecord {
+    fn new(wall_ms: f64, cpu_ms: f64, tel: &[Telemetry], batch: usize) -> Self {
+        // DP and ACT mark the slots that predicted; SegDiff (n_exec = 1) predicts every
+        // slot every step and marks none.
+        let marked = tel.iter().any(|t| t.values.contains_key("replanned"));
+        let predicted: Vec<&Telemetry> = if marked {
+            tel.iter()
+                .filter(|t| t.values.get("replanned") == Some(&1.0))
+                .collect()
+        } else {
+            tel.iter().take(batch).collect()
+        };
+        let inverted = predicted
+            .iter()
+            .filter(|t| matches!(t.branch.as_deref(), Some(b) if b != "no_buffer"))
+            .count();
+        let first = predicted.first().map(|t| &t.values);
+        let get = |k: &str| first.and_then(|v| v.get(k).copied());
+        let split = match (
+            get("interp_ms"),
+            get("inversion_ms"),
+            get("sampling_ms"),
+            get("total_ms"),
+        ) {
+            (Some(a), Some(b), Some(c), Some(d)) => Some([a, b, c, d]),
+            _ => None,
+        };
+        let network_ms = match split {
+            Some(s) => Some(s[1] + s[2]),
+            None => get("sampling_ms").or_else(|| get("inference_ms")),
+        };
+        StepRecord {
+            wall_ms,
+            cpu_ms,
+            rows: predicted.len(),
+            inverted,
+            network_ms,
+            split,
+        }
+    }
+}
+
+/// The timed steps of one (variant, batch) reduced to report numbers.
+struct Summary {
+    /// Every timed call.
+    all: LatencyStats,
+    /// Calls in which every slot predicted.
+    prediction: Option<LatencyStats>,
+    /// Network time of those calls.
+    network_ms: Vec<f64>,
+    /// SegDiff splits of those calls.
+    splits: Vec<[f64; 4]>,
+    /// Share of predicted rows that had a buffer to invert.
+    inverted_fraction: f64,
+}
+
+fn summarise(records: &[StepRecord], batch: usize) -> Result<Summary, HarnessError> {
+    let wall: Vec<f64> = records.iter().map(|r| r.wall_ms).collect();
+    let cpu: Vec<f64> = records.iter().map(|r| r.cpu_ms).collect();
+    let all = LatencyStats::from_samples(&wall, &cpu)
+        .ok_or_else(|| invalid("inference bench", "no timed steps", "1 or more"))?;
+    let full: Vec<&StepRecord> = records.iter().filter(|r| r.rows == batch).collect();
+    let fw: Vec<f64> = full.iter().map(|r| r.wall_ms).collect();
+    let fc: Vec<f64> = full.iter().map(|r| r.cpu_ms).collect();
+    let rows: usize = records.iter().map(|r| r.rows).sum();
+    let inv: usize = records.iter().map(|r| r.inverted).sum();
+    Ok(Summary {
+        all,
+        prediction: LatencyStats::from_samples(&fw, &fc),
+        network_ms: full.iter().filter_map(|r| r.network_ms).collect(),
+        splits: full.iter().filter_map(|r| r.split).collect(),
+        inverted_fraction: inv as f64 / rows.max(1) as f64,
+    })
+}
+
+fn push_frame(h: &mut ObsHistory, obs: segbench_core::Observation, keep: usize) {
+    h.frames.push(obs);
+    if h.frames.len() > keep {
+        let drop = h.frames.len() - keep;
+        h.frames.drain(..drop);
+    }
+}
+
+/// The lockstep loop: warm-up, then timed steps until the stopping rule of
+/// [`PolicyBenchConfig::min_iters`] holds (or 10x `max_iters` steps, if full-batch
+/// predictions are that rare).
+fn run_steps(
+    policy: &mut dyn Policy,
+    task: &str,
+    batch: usize,
+    cfg: &PolicyBenchConfig,
+) -> Result<Vec<StepRecord>, HarnessError> {
+    let mut envs: Vec<Box<dyn Env>> = (0..batch)
+        .map(|_| segbench_envs::registry::make(task).map_err(HarnessError::from))
+        .collect::<Result<_, _>>()?;
+    for env in &mut envs {
+        // A lucky early success would reset the slot and time a buffer-less step; episodes
+        // run to the horizon instead (where the env supports it), as a policy's compute
+        // does not depend on whether the task already succeeded.
+        env.set_terminate_on_success(false);
+    }
+    let keep = policy.n_obs_steps().max(2);
+    policy.reset(batch, SEED_BASE)?;
+    let mut next_seed = SEED_BASE;
+    let mut hist = Vec::with_capacity(batch);
+    for (i, env) in envs.iter_mut().enumerate() {
+        let obs = env.reset(next_seed)?;
+        policy.reset_slot(i, next_seed)?;
+        next_seed += 1;
+        hist.push(ObsHistory { frames: vec![obs] });
+    }
+    let mut records = Vec::new();
+    let mut step = 0usize;
+    let mut timer: Option<Instant> = None;
+    loop {
+        let (t0, c0) = (Instant::now(), thread_cpu_s());
+        let actions = policy.act(&hist)?;
+        let (wall_ms, cpu_ms) = (
+            t0.elapsed().as_secs_f64() * 1e3,
+            (thread_cpu_s() - c0) * 1e3,
+        );
+        if step >= cfg.warmup {
+            timer.get_or_insert_with(Instant::now);
+            records.push(StepRecord::new(wall_ms, cpu_ms, &policy.telemetry(), batch));
+        }
+        step += 1;
+        for (i, env) in envs.iter_mut().enumerate() {
+            let s = env.step(&actions[i])?;
+            if s.terminated || s.truncated {
+                let obs = env.reset(next_seed)?;
+                policy.reset_slot(i, next_seed)?;
+                next_seed += 1;
+                hist[i] = ObsHistory { frames: vec![obs] };
+            } else {
+                push_frame(&mut hist[i], s.obs, keep);
+            }
+        }
+        if let Some(t) = timer {
+            let full = records.iter().filter(|r| r.rows == batch).count();
+            let enough = full >= cfg.min_iters
+                && (t.elapsed().as_secs_f64() >= cfg.budget_s || records.len() >= cfg.max_iters);
+            if enough || records.len() >= 10 * cfg.max_iters {
+                return Ok(records);
+            }
+        }
+    }
+}
+
+/// Removes the checkpoint directory when the bench ends, however it ends.
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs the whole policy benchmark, logging progress lines through `log` and handing each
+/// finished case to `on_case` before the next starts (the CLI runs the PyTorch reference of
+/// that case there, so both sides of a ratio are measured minutes apart at most on a
+/// machine whose load drifts).
+pub fn bench_policies(
+    cfg: &PolicyBenchConfig,
+    log: &mut dyn FnMut(&str),
+    on_case: &mut dyn FnMut(&CaseBench) -> Result<(), HarnessError>,
+) -> Result<PolicyBench, HarnessError> {
+    cfg.validate()?;
+    let (demos, layout, task) = collect_demos(&cfg.task, cfg.demos)?;
+    let demo_frames = demos.iter().map(|d| d.actions.len()).sum();
+    log(&format!(
+        "collected {} demos of {task} ({demo_frames} frames)",
+        demos.len()
+    ));
+    let dir = TempDir(std::env::temp_dir().join(format!("segbench-bench-{}", std::process::id())));
+    std::fs::create_dir_all(&dir.0).map_err(|source| HarnessError::Io {
+        path: dir.0.display().to_string(),
+        source,
+    })?;
+    let mut cases = Vec::new();
+    for size in &cfg.sizes {
+        for policy in &cfg.policies {
+            let id = format!("{policy}/{size}");
+            let t = train_policy(policy, size, &demos, &layout, &task, cfg, &dir.0)?;
+            log(&format!(
+                "{id}: {:.2}M params, train b{} {:.1} ms/step ({:.0} samples/s)",
+                t.params as f64 / 1e6,
+                t.train.batch,
+                t.train.step.mean_ms,
+                t.train.samples_per_s
+            ));
+            let entry = registry::lookup(policy).map_err(|e| policy_err(policy, e))?;
+            let mut inference = Vec::new();
+            for v in variants(policy, size)? {
+                let mut p = (entry.load)(&t.weights, &v.overrides, &Device::Cpu)
+                    .map_err(|e| policy_err(policy, e))?;
+                for &b in &cfg.batches {
+                    let records = run_steps(p.as_mut(), &task, b, cfg)?;
+                    let Summary {
+                        all,
+                        prediction: pred,
+                        network_ms: net,
+                        splits,
+                        inverted_fraction: inv,
+                    } = summarise(&records, b)?;
+                    let split = (!splits.is_empty()).then(|| {
+                        let m = |k: usize| mean(&splits.iter().map(|s| s[k]).collect::<Vec<_>>());
+                        SegDiffSplit {
+                            interp_ms: m(0),
+                            inversion_ms: m(1),
+                            sampling_ms: m(2),
+                            total_ms: m(3),
+                        }
+                    });
+                    let is_segdiff = matches!(v.workload, Workload::SegdiffDte { .. });
+                    log(&format!(
+                        "{id} {} b{b}: {:.2} ms/step mean over {} steps{}",
+                        v.name,
+                        all.mean_ms,
+                        all.n,
+                        if is_segdiff {
+                            format!(", {:.0}% of rows inverted", 100.0 * inv)
+                        } else {
+                            String::new()
+                        }
+                    ));
+                    inference.push(InferBench {
+                        variant: v.name.clone(),
+                        label: v.label.clone(),
+                        workload: v.workload.key(),
+                        batch: b,
+                        control_step: all,
+                        prediction: pred,
+                        network_ms: (!net.is_empty()).then(|| mean(&net)),
+                        split,
+                        inverted_fraction: is_segdiff.then_some(inv),
+                    });
+                }
+            }
+            let workloads: Vec<serde_json::Value> = {
+                let mut seen = Vec::new();
+                for v in variants(policy, size)? {
+                    if !seen.contains(&v.workload) {
+                        seen.push(v.workload);
+                    }
+                }
+                seen.iter()
+                    .map(|w| {
+                        let mut j = to_json(w);
+                        if let Some(o) = j.as_object_mut() {
+                            o.insert("key".into(), w.key().into());
+                        }
+                        j
+                    })
+                    .collect()
+            };
+            let mut spec = t.torch_spec;
+            if let Some(o) = spec.as_object_mut() {
+                o.insert("id".into(), id.clone().into());
+                o.insert("policy".into(), policy.clone().into());
+                o.insert("size".into(), size.clone().into());
+                o.insert("param_count".into(), t.params.into());
+                o.insert("train_batch".into(), t.train.batch.into());
+                o.insert("workloads".into(), workloads.into());
+            }
+            let case = CaseBench {
+                id,
+                policy: policy.clone(),
+                size: size.clone(),
+                params: t.params,
+                train: t.train,
+                inference,
+                torch_spec: spec,
+            };
+            on_case(&case)?;
+            cases.push(case);
+        }
+    }
+    Ok(PolicyBench {
+        config: cfg.clone(),
+        task,
+        demo_frames,
+        cases,
+    })
+}

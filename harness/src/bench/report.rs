@@ -1,0 +1,412 @@
+//! The benchmark report: machine description, Markdown tables and JSON, written atomically.
+//!
+//! Benchmark numbers mean little without the machine and its load (these machines are
+//! shared), so every report carries the CPU, the toolchain, the thread count and the load
+//! average before and after the run, and the command that regenerates it. The Markdown is a
+//! pure function of the report struct, so tests can check its rows without timing anything.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde::{Deserialize, Serialize};
+
+use super::envs::EnvBench;
+use super::policies::{LatencyStats, PolicyBench};
+use super::reference::{targets, Comparison, LATENCY_TARGET, TRAIN_TARGET};
+use crate::atomic::{write_atomic, write_json_atomic};
+use crate::error::HarnessError;
+
+/// Where and under what conditions the numbers were measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MachineInfo {
+    /// CPU model name (`/proc/cpuinfo`).
+    pub cpu: String,
+    /// Logical CPUs available to the process.
+    pub nproc: usize,
+    /// `rustc -V` (the toolchain on PATH at run time).
+    pub rustc: String,
+    /// Compute threads of segbench (and of PyTorch).
+    pub threads: usize,
+    /// `/proc/loadavg` 1/5/15-minute averages when the run started.
+    pub load_start: String,
+    /// The same when the run ended.
+    pub load_end: String,
+    /// `MIMALLOC_PURGE_DELAY` (`-1` keeps freed memory; the default re-faults it).
+    pub mimalloc_purge_delay: Option<String>,
+    /// `git describe --always --dirty` of the working tree, if any.
+    pub commit: Option<String>,
+    /// UTC time of the run start.
+    pub date: String,
+}
+
+fn command_line(prog: &str, args: &[&str]) -> Option<String> {
+    let out = Command::new(prog).args(args).output().ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+        .filter(|s| !s.is_empty())
+}
+
+/// The 1/5/15-minute load averages, or `unknown`.
+pub fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|| "unknown".into())
+}
+
+impl MachineInfo {
+    /// Describes this machine now (`load_end` is filled by [`MachineInfo::finish`]).
+    pub fn probe(threads: usize) -> Self {
+        let cpu = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.trim().to_string())
+            })
+            .unwrap_or_else(|| "unknown".into());
+        MachineInfo {
+            cpu,
+            nproc: std::thread::available_parallelism().map_or(0, |n| n.get()),
+            rustc: command_line("rustc", &["-V"]).unwrap_or_else(|| "unknown".into()),
+            threads,
+            load_start: load_average(),
+            load_end: String::new(),
+            mimalloc_purge_delay: std::env::var("MIMALLOC_PURGE_DELAY").ok(),
+            commit: command_line("git", &["describe", "--always", "--dirty"]),
+            date: command_line("date", &["-u", "+%Y-%m-%d %H:%M UTC"])
+                .unwrap_or_else(|| "unknown".into()),
+        }
+    }
+
+    /// Records the load average at the end of the run.
+    pub fn finish(&mut self) {
+        self.load_end = load_average();
+    }
+}
+
+/// Whether and how the PyTorch reference ran.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TorchStatus {
+    /// One line: version and threads, or why it did not run.
+    pub note: String,
+    /// The script's raw results, when it ran (or was given with `--torch-json`).
+    pub results: Option<super::reference::TorchResults>,
+    /// The comparison, when it ran.
+    pub comparison: Option<Comparison>,
+}
+
+/// A whole benchmark run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BenchReport {
+    /// The command that regenerates the report.
+    pub command: String,
+    /// The machine.
+    pub machine: MachineInfo,
+    /// Environment throughput, when measured.
+    pub envs: Option<Vec<EnvBench>>,
+    /// Tasks whose environment bench failed, with the error.
+    pub env_failures: Vec<(String, String)>,
+    /// Policy measurements, when measured.
+    pub policies: Option<PolicyBench>,
+    /// The PyTorch reference.
+    pub torch: TorchStatus,
+}
+
+fn f(v: f64) -> String {
+    if !v.is_finite() {
+        "-".into()
+    } else if v.abs() >= 100.0 {
+        format!("{v:.0}")
+    } else if v.abs() >= 10.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or("-".into(), f)
+}
+
+fn ratio_cell(v: Option<f64>, met: Option<bool>) -> String {
+    match (v, met) {
+        (Some(r), Some(false)) if r.is_finite() => format!("**{:.2}** (missed)", r),
+        (Some(r), _) if r.is_finite() => format!("{r:.2}"),
+        _ => "-".into(),
+    }
+}
+
+fn stats_cells(s: &LatencyStats) -> String {
+    format!(
+        "{} | {} | {} | {}",
+        s.n,
+        f(s.mean_ms),
+        f(s.p50_ms),
+        f(s.p95_ms)
+    )
+}
+
+/// The report as Markdown.
+pub fn render_markdown(r: &BenchReport) -> String {
+    let mut s = String::new();
+    let m = &r.machine;
+    let _ = writeln!(s, "# segbench performance benchmark\n");
+    let _ = writeln!(
+        s,
+        "Generated by `{}` (`make bench` builds the release binary and runs the full set). \
+         Benchmarks, not tests: the numbers depend on the machine and on its load.\n",
+        r.command
+    );
+    let _ = writeln!(s, "## Machine\n");
+    let _ = writeln!(s, "| | |\n|---|---|");
+    let _ = writeln!(s, "| CPU | {} ({} logical CPUs) |", m.cpu, m.nproc);
+    let _ = writeln!(s, "| rustc | {} |", m.rustc);
+    let _ = writeln!(s, "| PyTorch | {} |", r.torch.note);
+    let _ = writeln!(
+        s,
+        "| compute threads | {} (segbench `--threads`; PyTorch `torch.set_num_threads`) |",
+        m.threads
+    );
+    let _ = writeln!(
+        s,
+        "| load average (1/5/15 min) | {} at start, {} at end |",
+        m.load_start, m.load_end
+    );
+    let _ = writeln!(
+        s,
+        "| MIMALLOC_PURGE_DELAY | {} |",
+        m.mimalloc_purge_delay.as_deref().unwrap_or("unset")
+    );
+    let _ = writeln!(
+        s,
+        "| commit | {} |",
+        m.commit.as_deref().unwrap_or("unknown")
+    );
+    let _ = writeln!(s, "| date | {} |\n", m.date);
+
+    if let Some(envs) = &r.envs {
+        let _ = writeln!(s, "## Environment control steps\n");
+        let _ = writeln!(
+            s,
+            "Expert actions replayed, so this is `Env::step` alone (physics substeps and observation).\n"
+        );
+        let _ = writeln!(
+            s,
+            "| task | backend | steps timed | control steps/s (1 thread) | reset ms |"
+        );
+        let _ = writeln!(s, "|---|---|---:|---:|---:|");
+        for e in envs {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {:.0} | {:.2} |",
+                e.id, e.backend, e.steps, e.steps_per_s, e.reset_ms
+            );
+        }
+        for (id, e) in &r.env_failures {
+            let _ = writeln!(s, "| {id} | failed: {e} | | | |");
+        }
+        let _ = writeln!(s);
+    }
+
+    if let Some(p) = &r.policies {
+        render_policies(&mut s, p, r.torch.comparison.as_ref());
+    }
+    s
+}
+
+fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
+    let c = &p.config;
+    let case_cmp = |id: &str| cmp.and_then(|c| c.cases.iter().find(|k| k.id == id));
+    let _ = writeln!(s, "## Policies\n");
+    let _ = writeln!(
+        s,
+        "Trained on {} expert demos of {} ({} frames) for {} warm-up + {} timed steps; \
+         inference drives `batch` environments in lockstep on real observations, {} warm-up \
+         control step(s), then until {} full-batch predictions and {} s (at most {} steps). \
+         Weights are not converged: the compute is the same. Ratios are segbench / PyTorch \
+         of the same network (parameter counts compared), loss, AdamW and DDIM loop.\n",
+        c.demos,
+        p.task,
+        p.demo_frames,
+        c.train_warmup,
+        c.train_steps,
+        c.warmup,
+        c.min_iters,
+        c.budget_s,
+        c.max_iters
+    );
+    let _ = writeln!(s, "### Training throughput\n");
+    let _ = writeln!(
+        s,
+        "samples/s = timed steps x batch / seconds. Target: ratio >= {TRAIN_TARGET}.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| policy | size | params (PyTorch) | batch | ms/step mean | p50 | samples/s | PyTorch samples/s | ratio | ratio (CPU time) |"
+    );
+    let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for k in &p.cases {
+        let kc = case_cmp(&k.id);
+        let params = match kc {
+            Some(kc) if kc.params_match => format!("{} ({})", k.params, kc.torch_params),
+            Some(kc) => format!("{} (**{} MISMATCH**)", k.params, kc.torch_params),
+            None => k.params.to_string(),
+        };
+        let t = kc.and_then(|kc| kc.train.as_ref());
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            k.policy,
+            k.size,
+            params,
+            k.train.batch,
+            f(k.train.step.mean_ms),
+            f(k.train.step.p50_ms),
+            f(k.train.samples_per_s),
+            opt(t.map(|t| t.torch_samples_per_s)),
+            ratio_cell(t.map(|t| t.ratio), t.map(|t| t.ratio >= TRAIN_TARGET)),
+            ratio_cell(t.map(|t| t.cpu_ratio), None),
+        );
+    }
+    let _ = writeln!(s, "\n### Inference latency per control step\n");
+    let _ = writeln!(
+        s,
+        "One control step = one `Policy::act` call for all `batch` environments. steps / mean / \
+         p50 / p95 are over every timed call; `prediction` is the mean over calls in which every \
+         environment predicted (DP w/o TE predicts every Ta steps) and is what PyTorch runs \
+         (network + DDIM loop only, no policy bookkeeping); `network` is the policy's own \
+         timing of its network part. Target: ratio <= {LATENCY_TARGET} at batch 1.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| policy | variant | size | batch | steps | mean ms | p50 ms | p95 ms | prediction ms | network ms | PyTorch ms | ratio | ratio (CPU time) |"
+    );
+    let _ = writeln!(
+        s,
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
+    for k in &p.cases {
+        let kc = case_cmp(&k.id);
+        for row in &k.inference {
+            let ic = kc.and_then(|kc| {
+                kc.inference
+                    .iter()
+                    .find(|i| i.variant == row.variant && i.batch == row.batch)
+            });
+            let met = ic.map(|i| row.batch != 1 || i.ratio <= LATENCY_TARGET);
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                k.policy,
+                row.label,
+                k.size,
+                row.batch,
+                stats_cells(&row.control_step),
+                opt(row.prediction.as_ref().map(|p| p.mean_ms)),
+                opt(row.network_ms),
+                opt(ic.map(|i| i.torch.mean_ms)),
+                ratio_cell(ic.map(|i| i.ratio), met),
+                ratio_cell(ic.map(|i| i.cpu_ratio), None),
+            );
+        }
+    }
+    let seg: Vec<_> = p
+        .cases
+        .iter()
+        .flat_map(|k| k.inference.iter().map(move |r| (k, r)))
+        .filter(|(_, r)| r.split.is_some())
+        .collect();
+    if !seg.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n### SegDiff control step split (paper Tab. \"Efficiency analysis\")\n"
+        );
+        let _ = writeln!(
+            s,
+            "Means over full-batch predictions from the policy's telemetry: interpolation \
+             (resampling every slot's remaining trajectory to L), DDIM inversion of the buffers, \
+             DDIM sampling of `[tau_rand; tau_prior]`, the policy's total, and the `act` call \
+             around it; `inverted` is the share of predicted rows that had a buffer to invert.\n"
+        );
+        let _ = writeln!(
+            s,
+            "| variant | size | batch | interp ms | inversion ms | sampling ms | total ms | act ms | inverted |"
+        );
+        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+        for (k, r) in seg {
+            let sp = r.split.as_ref().expect("filtered on split");
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                r.label,
+                k.size,
+                r.batch,
+                f(sp.interp_ms),
+                f(sp.inversion_ms),
+                f(sp.sampling_ms),
+                f(sp.total_ms),
+                opt(r.prediction.as_ref().map(|p| p.mean_ms)),
+                r.inverted_fraction
+                    .map_or("-".into(), |v| format!("{:.0}%", 100.0 * v)),
+            );
+        }
+    }
+    let not_inverted: Vec<String> = p
+        .cases
+        .iter()
+        .flat_map(|k| {
+            k.inference
+                .iter()
+                .filter(|r| r.inverted_fraction == Some(0.0))
+                .map(move |r| format!("{} {} batch {}", k.id, r.variant, r.batch))
+        })
+        .collect();
+    let _ = writeln!(s, "\n### Targets\n");
+    match cmp {
+        None => {
+            let _ = writeln!(s, "No PyTorch reference in this run, so no ratios.");
+        }
+        Some(c) => {
+            let checks = targets(c);
+            let missed: Vec<_> = checks.iter().filter(|t| !t.met).collect();
+            let _ = writeln!(
+                s,
+                "{} of {} target checks met.",
+                checks.len() - missed.len(),
+                checks.len()
+            );
+            for t in missed {
+                let _ = writeln!(
+                    s,
+                    "- missed: {} ratio {:.2} (target {})",
+                    t.what, t.ratio, t.target
+                );
+            }
+            for w in &c.warnings {
+                let _ = writeln!(s, "- warning: {w}");
+            }
+        }
+    }
+    for w in not_inverted {
+        let _ = writeln!(
+            s,
+            "- warning: {w}: no DTE row was inverted, so that row times no inversion"
+        );
+    }
+}
+
+/// Writes `bench.md` and `bench.json` into `dir` atomically; returns their paths.
+pub fn write_report(dir: &Path, r: &BenchReport) -> Result<(PathBuf, PathBuf), HarnessError> {
+    let md = dir.join("bench.md");
+    let json = dir.join("bench.json");
+    write_atomic(&md, render_markdown(r).as_bytes())?;
+    write_json_atomic(&json, r)?;
+    Ok((md, json))
+}

@@ -1,0 +1,321 @@
+//! Structure and behaviour of `segbench bench policies`, never its timings: one tiny real run
+//! (quick networks, two demos, one or two timed steps per row) must produce every row, really
+//! invert on the DTE path, and hand the PyTorch reference the networks it trained; ratios and
+//! flags must follow from a given PyTorch result file.
+
+use std::sync::OnceLock;
+
+use segbench::bench::policies::{bench_policies, variants, PolicyBench, PolicyBenchConfig};
+use segbench::bench::reference::{compare, targets, torch_spec, TorchResults};
+use segbench::bench::report::{render_markdown, BenchReport, MachineInfo, TorchStatus};
+
+fn tiny() -> PolicyBenchConfig {
+    PolicyBenchConfig {
+        demos: 2,
+        sizes: vec!["quick".into()],
+        batches: vec![1, 2],
+        warmup: 1,
+        min_iters: 1,
+        max_iters: 20,
+        budget_s: 0.0,
+        train_warmup: 1,
+        train_steps: 2,
+        ..PolicyBenchConfig::default()
+    }
+}
+
+/// The tiny run, shared by the tests of this file.
+fn bench() -> &'static PolicyBench {
+    static RUN: OnceLock<PolicyBench> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let mut seen = Vec::new();
+        let b = bench_policies(&tiny(), &mut |_| {}, &mut |c| {
+            seen.push(c.id.clone());
+            Ok(())
+        })
+        .expect("tiny policy bench");
+        // Each case is handed over once, in order, as soon as it is measured.
+        assert_eq!(seen, ["segdiff/quick", "dp/quick", "act/quick"]);
+        b
+    })
+}
+
+#[test]
+fn every_policy_variant_and_batch_has_a_row() {
+    let b = bench();
+    let ids: Vec<&str> = b.cases.iter().map(|c| c.id.as_str()).collect();
+    assert_eq!(ids, ["segdiff/quick", "dp/quick", "act/quick"]);
+    for case in &b.cases {
+        let vs = variants(&case.policy, &case.size).unwrap();
+        let got: Vec<(String, usize)> = case
+            .inference
+            .iter()
+            .map(|r| (r.variant.clone(), r.batch))
+            .collect();
+        let want: Vec<(String, usize)> = vs
+            .iter()
+            .flat_map(|v| [(v.name.clone(), 1), (v.name.clone(), 2)])
+            .collect();
+        assert_eq!(got, want, "{}", case.id);
+        assert!(case.params > 0);
+        assert_eq!(case.train.step.n, 2, "{}: timed training steps", case.id);
+        assert!(case.train.batch >= 1 && case.train.batch <= case.train.train_samples);
+        assert!(case.train.samples_per_s > 0.0);
+        for r in &case.inference {
+            let p = r
+                .prediction
+                .as_ref()
+                .unwrap_or_else(|| panic!("{} {} b{}: no prediction", case.id, r.variant, r.batch));
+            assert!(p.n >= 1 && r.control_step.n >= p.n);
+            assert!(r.control_step.p50_ms <= r.control_step.p95_ms);
+            assert!(r.network_ms.is_some(), "{} {}", case.id, r.variant);
+        }
+    }
+    let names: Vec<&str> = b.cases[0]
+        .inference
+        .iter()
+        .map(|r| r.variant.as_str())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "dte_is10_ss50",
+            "dte_is10_ss50",
+            "dte_is10_ss10",
+            "dte_is10_ss10"
+        ]
+    );
+}
+
+#[test]
+fn dte_rows_really_invert_and_split_like_the_paper() {
+    for r in &bench().cases[0].inference {
+        let inv = r.inverted_fraction.expect("SegDiff rows report inversion");
+        // Every step after the warm-up has a buffer (segments never end in the bench).
+        assert!(inv > 0.9, "{} b{}: {inv}", r.variant, r.batch);
+        let s = r.split.as_ref().expect("SegDiff rows have the split");
+        assert!(s.inversion_ms > 0.0 && s.sampling_ms > 0.0 && s.interp_ms >= 0.0);
+        assert!(s.total_ms >= s.inversion_ms + s.sampling_ms);
+    }
+    for case in &bench().cases[1..] {
+        for r in &case.inference {
+            assert!(r.inverted_fraction.is_none() && r.split.is_none());
+        }
+    }
+    // DP without temporal ensembling predicts once every Ta steps, so most timed steps
+    // are not predictions; with it, every step is.
+    let dp = &bench().cases[1];
+    let wo = dp.inference.iter().find(|r| r.variant == "wo_te").unwrap();
+    let w = dp.inference.iter().find(|r| r.variant == "w_te").unwrap();
+    assert!(wo.control_step.n > wo.prediction.as_ref().unwrap().n);
+    assert_eq!(w.control_step.n, w.prediction.as_ref().unwrap().n);
+}
+
+#[test]
+fn the_reference_gets_the_trained_networks() {
+    let b = bench();
+    let spec = torch_spec(&b.config, &b.cases.iter().collect::<Vec<_>>());
+    assert_eq!(spec["threads"], 1);
+    assert_eq!(spec["batches"], serde_json::json!([1, 2]));
+    let cases = spec["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 3);
+    for (s, c) in cases.iter().zip(&bench().cases) {
+        assert_eq!(s["id"], c.id.as_str());
+        assert_eq!(s["param_count"], c.params);
+        assert_eq!(s["train_batch"], c.train.batch);
+        assert!(s["optim"]["lr"].as_f64().unwrap() > 0.0);
+    }
+    let keys = |i: usize| -> Vec<String> {
+        cases[i]["workloads"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|w| w["key"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(keys(0), ["segdiff_dte_is10_ss50", "segdiff_dte_is10_ss10"]);
+    // DP's two variants run the same prediction: one workload.
+    assert_eq!(keys(1), ["dp_ss10"]);
+    assert_eq!(keys(2), ["act"]);
+    assert_eq!(cases[0]["net"]["kind"], "transformer");
+    assert_eq!(
+        cases[0]["shape"]["horizon"],
+        segbench_policies::segdiff::SegDiffConfig::quick().interp_len
+    );
+    assert!(cases[2]["tokens"]["obs_tokens"].as_array().unwrap().len() >= 2);
+}
+
+/// PyTorch results with every prediction taking `latency_ms` (CPU half of it) and training
+/// at `samples_per_s`, for every (workload, batch) the run has.
+fn torch_json(b: &PolicyBench, latency_ms: f64, samples_per_s: f64) -> serde_json::Value {
+    let stats = |ms: f64| serde_json::json!({"n": 3, "mean_ms": ms, "p50_ms": ms, "p95_ms": ms, "cpu_mean_ms": ms / 2.0});
+    let cases: Vec<serde_json::Value> = b
+        .cases
+        .iter()
+        .map(|c| {
+            let mut inference = Vec::new();
+            for r in &c.inference {
+                let row = serde_json::json!({
+                    "workload": r.workload, "batch": r.batch, "stats": stats(latency_ms),
+                });
+                if !inference.contains(&row) {
+                    inference.push(row);
+                }
+            }
+            let step_ms = 1e3 * c.train.batch as f64 / samples_per_s;
+            serde_json::json!({
+                "id": c.id, "param_count": c.params,
+                "train": {"batch": c.train.batch, "samples_per_s": samples_per_s,
+                          "step": stats(step_ms)},
+                "inference": inference,
+            })
+        })
+        .collect();
+    serde_json::json!({"torch_version": "2.x", "threads": 1, "python": "3.11",
+                       "notes": [], "cases": cases})
+}
+
+fn parse(v: &serde_json::Value) -> TorchResults {
+    TorchResults::from_json(&v.to_string(), "test.json").unwrap()
+}
+
+#[test]
+fn ratios_come_from_the_given_results() {
+    let b = bench();
+    // Absurd PyTorch numbers, so which targets are met does not depend on this machine:
+    // a 1e9 ms prediction (every latency target met) and 1e12 samples/s (every training
+    // target missed).
+    let (lat, sps) = (1e9, 1e12);
+    let c = compare(b, &parse(&torch_json(b, lat, sps)));
+    assert!(c.warnings.is_empty(), "{:?}", c.warnings);
+    assert_eq!(c.cases.len(), 3);
+    for k in &c.cases {
+        assert!(k.params_match);
+        let case = b.cases.iter().find(|x| x.id == k.id).unwrap();
+        let t = k.train.as_ref().unwrap();
+        assert!((t.ratio - case.train.samples_per_s / sps).abs() < 1e-12 * t.ratio.max(1e-30));
+        let torch_cpu_per_sample =
+            (1e3 * case.train.batch as f64 / sps) / 2.0 / case.train.batch as f64;
+        let ours = case.train.step.cpu_mean_ms / case.train.batch as f64;
+        assert!((t.cpu_ratio - torch_cpu_per_sample / ours).abs() <= 1e-9 * t.cpu_ratio.abs());
+        assert_eq!(k.inference.len(), case.inference.len());
+        for (i, r) in k.inference.iter().zip(&case.inference) {
+            let p = r.prediction.as_ref().unwrap();
+            assert_eq!((i.variant.as_str(), i.batch), (r.variant.as_str(), r.batch));
+            assert!((i.ratio - p.mean_ms / lat).abs() <= 1e-9 * i.ratio);
+            assert!((i.cpu_ratio - p.cpu_mean_ms / (lat / 2.0)).abs() <= 1e-9 * i.cpu_ratio.abs());
+        }
+    }
+    let t = targets(&c);
+    assert_eq!(t.len(), 3 + 5, "3 training checks + 5 batch-1 latency rows");
+    let missed: Vec<&str> = t
+        .iter()
+        .filter(|t| !t.met)
+        .map(|t| t.what.as_str())
+        .collect();
+    assert_eq!(missed.len(), 3, "{missed:?}");
+    assert!(missed.iter().all(|m| m.contains("training")), "{missed:?}");
+}
+
+#[test]
+fn mismatches_and_gaps_are_flagged() {
+    let b = bench();
+    let mut v = torch_json(b, 1e9, 1e12);
+    v["cases"][1]["param_count"] = serde_json::json!(b.cases[1].params + 1);
+    v["cases"][2]["inference"] = serde_json::json!([]);
+    v["threads"] = serde_json::json!(2);
+    let c = compare(b, &parse(&v));
+    let dp = c.cases.iter().find(|k| k.id == "dp/quick").unwrap();
+    assert!(!dp.params_match);
+    let all = c.warnings.join("\n");
+    assert!(
+        all.contains("parameter count mismatch for dp/quick"),
+        "{all}"
+    );
+    assert!(all.contains("no act at batch 1 for act/quick"), "{all}");
+    assert!(all.contains("2 threads"), "{all}");
+    assert!(c
+        .cases
+        .iter()
+        .find(|k| k.id == "act/quick")
+        .unwrap()
+        .inference
+        .is_empty());
+    let report = BenchReport {
+        command: "segbench bench policies".into(),
+        machine: MachineInfo::probe(1),
+        envs: None,
+        env_failures: Vec::new(),
+        policies: Some(b.clone()),
+        torch: TorchStatus {
+            note: "2.x".into(),
+            results: None,
+            comparison: Some(c),
+        },
+    };
+    let md = render_markdown(&report);
+    assert!(md.contains("MISMATCH"), "{md}");
+    assert!(md.contains("warning: parameter count mismatch"), "{md}");
+    assert!(
+        bad_results_are_errors(),
+        "a truncated results file must not parse"
+    );
+}
+
+fn bad_results_are_errors() -> bool {
+    let e = TorchResults::from_json("{\"torch_version\": 1", "bad.json").unwrap_err();
+    e.to_string().contains("bad.json")
+}
+
+#[test]
+fn markdown_has_every_row_and_says_when_there_is_no_reference() {
+    let b = bench();
+    let report = BenchReport {
+        command: "segbench bench policies --sizes quick".into(),
+        machine: MachineInfo::probe(1),
+        envs: None,
+        env_failures: Vec::new(),
+        policies: Some(b.clone()),
+        torch: TorchStatus {
+            note: "not run".into(),
+            results: None,
+            comparison: None,
+        },
+    };
+    let md = render_markdown(&report);
+    assert!(md.contains("Generated by `segbench bench policies --sizes quick`"));
+    assert!(md.contains("No PyTorch reference in this run"));
+    let section = md
+        .split("### Inference latency per control step")
+        .nth(1)
+        .unwrap()
+        .split("###")
+        .next()
+        .unwrap();
+    let rows = section
+        .lines()
+        .filter(|l| l.starts_with("| segdiff") || l.starts_with("| dp") || l.starts_with("| act"))
+        .count();
+    assert_eq!(rows, 4 + 4 + 2);
+    let split = md.split("### SegDiff control step split").nth(1).unwrap();
+    assert_eq!(split.lines().filter(|l| l.starts_with("| DTE")).count(), 4);
+    // The JSON form round-trips.
+    let j = serde_json::to_string(&report).unwrap();
+    let back: BenchReport = serde_json::from_str(&j).unwrap();
+    assert_eq!(back.policies.as_ref().unwrap().cases.len(), 3);
+}
+
+#[test]
+fn bad_settings_name_the_value() {
+    let mut c = tiny();
+    c.sizes = vec!["huge".into()];
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("huge") && e.contains("quick, paper"), "{e}");
+    let mut c = tiny();
+    c.train_steps = 60;
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("1 + 60") && e.contains("50"), "{e}");
+    let mut c = tiny();
+    c.batches = vec![0];
+    assert!(c.validate().unwrap_err().to_string().contains("[0]"));
+}

@@ -1,0 +1,190 @@
+//! Determinism: the same sweep with the same seeds, run twice into separate directories (once
+//! in this process, once by the `segbench` binary in another), gives byte-identical tables,
+//! identical evaluation results apart from timings and paths, and bit-identical models. This
+//! is what lets `segbench regress` expect an unchanged build to reproduce its reference.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use segbench::sweep::config::parse;
+use segbench::sweep::graph::expand;
+use segbench::sweep::run::{run_sweep, RunOptions};
+
+/// A quick-sweep-shaped grid at toy scale: SegDiff (DTE and RAND) and DP (with and without
+/// temporal ensembling) on reach_target, with MLP noise nets of width 32, 30 training steps,
+/// 3 demos and 3 evaluation episodes.
+const SWEEP: &str = r#"
+name = "det"
+tasks = ["reach_target"]
+demos = [3]
+seeds = [0]
+
+[eval]
+episodes = 3
+n_envs = 3
+
+[defaults.segdiff]
+train_sets = { train_steps = 30, net = { kind = "mlp", hidden = [32] }, "recon.max_samples" = 16, "inference.sampling_steps" = 3, "inference.inversion_steps" = 3, "train.optim.lr_warmup_steps" = 5 }
+
+[defaults.dp]
+train_sets = { train_steps = 30, net = { kind = "mlp", hidden = [32] }, horizon = 8, "inference.n_action_steps" = 4, "inference.sampling_steps" = 3, "train.optim.lr_warmup_steps" = 5 }
+
+[[variant]]
+label = "SegDiff"
+
+[[variant]]
+label = "RAND"
+eval_sets = { mode = "rand" }
+
+[[variant]]
+label = "DP (w/ TE)"
+policy = "dp"
+eval_sets = { temporal_ensembling = true }
+
+[[variant]]
+label = "DP (w/o TE)"
+policy = "dp"
+eval_sets = { temporal_ensembling = false }
+"#;
+
+fn files_named(root: &Path, name: &str) -> Vec<PathBuf> {
+    fn walk(d: &Path, name: &str, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = std::fs::read_dir(d) else { return };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, name, out);
+            } else if p.file_name().and_then(|n| n.to_str()) == Some(name) {
+                out.push(p);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(root, name, &mut out);
+    out.sort();
+    out
+}
+
+/// Fields that legitimately differ between runs: wall-clock timings (`*_s`, `*_ms`, counters
+/// such as `sum.sampling_ms`) and the absolute checkpoint path.
+fn is_run_specific(key: &str) -> bool {
+    key == "checkpoint" || key.ends_with("_s") || key.ends_with("_ms")
+}
+
+fn strip_run_specific(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(m) => {
+            m.retain(|k, _| !is_run_specific(k));
+            m.values_mut().for_each(strip_run_specific);
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(strip_run_specific),
+        _ => {}
+    }
+}
+
+/// Every file named `name` under `root`, by path relative to `root`, after `f`.
+fn contents<T>(root: &Path, name: &str, f: impl Fn(&Path) -> T) -> BTreeMap<PathBuf, T> {
+    files_named(root, name)
+        .into_iter()
+        .map(|p| (p.strip_prefix(root).unwrap().to_path_buf(), f(&p)))
+        .collect()
+}
+
+fn eval_results(root: &Path) -> BTreeMap<PathBuf, serde_json::Value> {
+    contents(root, "eval_info.json", |p| {
+        let mut j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        strip_run_specific(&mut j);
+        j
+    })
+}
+
+#[test]
+fn two_runs_of_a_sweep_give_identical_tables_results_and_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("det.toml");
+    std::fs::write(&cfg, SWEEP).unwrap();
+
+    // Run 1: in this process, through the library.
+    let a = dir.path().join("a");
+    let graph = expand(&parse(SWEEP, "det.toml").unwrap()).unwrap();
+    assert_eq!((graph.trains.len(), graph.evals.len()), (2, 4));
+    let s = run_sweep(
+        &graph,
+        SWEEP,
+        &RunOptions {
+            progress: false,
+            ..RunOptions::new(&a)
+        },
+    )
+    .unwrap();
+    assert!(s.failed.is_empty(), "{:?}", s.failed);
+
+    // Run 2: a separate `segbench sweep` process into another directory.
+    let b = dir.path().join("b");
+    let run = Command::new(env!("CARGO_BIN_EXE_segbench"))
+        .args(["sweep", cfg.to_str().unwrap(), "--out", b.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+
+    // The tables, byte for byte.
+    let (table, res) = segbench::table::write_tables(&a).unwrap();
+    segbench::table::write_tables(&b).unwrap();
+    assert_eq!(res.records.len(), 4);
+    assert_eq!(
+        table
+            .rows
+            .iter()
+            .map(|r| r.label.as_str())
+            .collect::<Vec<_>>(),
+        ["SegDiff", "RAND", "DP (w/ TE)", "DP (w/o TE)"]
+    );
+    for f in segbench::table::TABLE_FILES {
+        let (ta, tb) = (
+            std::fs::read_to_string(a.join(f)).unwrap(),
+            std::fs::read_to_string(b.join(f)).unwrap(),
+        );
+        assert_eq!(ta, tb, "{f} differs between the two runs");
+    }
+
+    // Every evaluation, episode by episode (success, steps, return, DTE counters), apart
+    // from timings and the checkpoint's absolute path.
+    let (ea, eb) = (eval_results(&a), eval_results(&b));
+    assert_eq!(ea.len(), 4);
+    for (p, j) in &ea {
+        let eps = j["per_episode"].as_array().unwrap();
+        assert_eq!(eps.len(), 3, "{}", p.display());
+        assert!(eps.iter().all(|e| e["steps"].as_u64().unwrap() > 0));
+        assert_eq!(
+            Some(j),
+            eb.get(p),
+            "{} differs between the runs",
+            p.display()
+        );
+    }
+    assert_eq!(ea.len(), eb.len());
+
+    // The models themselves, and SegDiff's per-sample DDIM reconstruction errors.
+    let read = |p: &Path| std::fs::read(p).unwrap();
+    let (ma, mb) = (
+        contents(&a, "model.safetensors", read),
+        contents(&b, "model.safetensors", read),
+    );
+    assert_eq!(ma.len(), 2);
+    assert!(ma == mb, "model weights differ between the runs");
+    let (ra, rb) = (
+        contents(&a, "recon.csv", read),
+        contents(&b, "recon.csv", read),
+    );
+    assert!(
+        !ra.is_empty() && ra == rb,
+        "recon.csv differs between the runs"
+    );
+}
