@@ -104,16 +104,16 @@ fn malformed_sweeps_name_the_field() {
 #[test]
 fn grid_expands_cartesian_and_labels() {
     let g = graph(
-        "[[variant]]\nlabel = \"L={interp_len} eta={eta}\"\ntrain_grid = { interp_len = [10, 50] }\neval_grid = { eta = [0, 0.5, 1] }\n\
+        "[[variant]]\nlabel = \"L={interp_len} eta={eta}\"\ntrain_grid = { interp_len = [15, 50] }\neval_grid = { eta = [0, 0.5, 1] }\n\
          [[variant]]\nlabel = \"mode\"\neval_grid = { mode = [\"rand\", \"inv\"] }\n",
     );
     let labels: Vec<&str> = g.variants.iter().map(|v| v.label.as_str()).collect();
     assert_eq!(
         labels,
         [
-            "L=10 eta=0",
-            "L=10 eta=0.5",
-            "L=10 eta=1",
+            "L=15 eta=0",
+            "L=15 eta=0.5",
+            "L=15 eta=1",
             "L=50 eta=0",
             "L=50 eta=0.5",
             "L=50 eta=1",
@@ -123,7 +123,7 @@ fn grid_expands_cartesian_and_labels() {
     );
     // 8 variants x 2 tasks x 1 demo count x 2 seeds.
     assert_eq!(g.evals.len(), 8 * 2 * 2);
-    // Models: L=10, L=50 and the default L (the `mode` rows), per task and seed.
+    // Models: L=15, L=50 and the default L (the `mode` rows), per task and seed.
     assert_eq!(g.trains.len(), 3 * 2 * 2);
     assert_eq!(g.collects.len(), 2);
     let keys: BTreeSet<&str> = g.evals.iter().map(|e| e.key.as_str()).collect();
@@ -133,18 +133,18 @@ fn grid_expands_cartesian_and_labels() {
     let e = g
         .evals
         .iter()
-        .find(|e| e.variant == "L=10 eta=0.5" && e.seed == 1)
+        .find(|e| e.variant == "L=15 eta=0.5" && e.seed == 1)
         .unwrap();
     assert_eq!(e.overrides, vec![("eta".to_string(), "0.5".to_string())]);
     assert_eq!(
         e.rel_dir(),
-        std::path::Path::new("reach_target-v0/L=10_eta=0.5/demos3/seed1")
+        std::path::Path::new("reach_target-v0/L=15_eta=0.5/demos3/seed1")
     );
     assert!(g
         .train(&e.train_key)
         .unwrap()
         .sets
-        .contains(&("interp_len".into(), "10".into())));
+        .contains(&("interp_len".into(), "15".into())));
 }
 
 #[test]
@@ -180,7 +180,7 @@ fn keys_follow_content() {
 
     // Any training-field change gives a new model key; seeds and tasks differ too.
     for change in [
-        "train_sets = { interp_len = 10 }",
+        "train_sets = { interp_len = 15 }",
         "train_sets = { interpolation = \"linear\" }",
         "train_sets = { \"net.hidden\" = [64] }",
         "train_sets = { train_steps = 31 }",
@@ -196,7 +196,7 @@ fn keys_follow_content() {
     let t: BTreeSet<&str> = a.trains.iter().map(|t| t.key.as_str()).collect();
     assert_eq!(t.len(), 4, "2 tasks x 2 seeds, all distinct");
     // An explicit default value resolves to the same config, hence the same model.
-    let g = graph("[[variant]]\nlabel = \"x\"\ntrain_sets = { interp_len = 25 }\n");
+    let g = graph("[[variant]]\nlabel = \"x\"\ntrain_sets = { interp_len = 10 }\n");
     assert_eq!(g.evals[0].train_key, a.evals[0].train_key);
     // Rollout settings change the evaluation, not the model.
     let g = &a;
@@ -231,7 +231,7 @@ fn keys_follow_content() {
 fn shards_partition_the_sweep() {
     let g = graph(
         "[[variant]]\nlabel = \"SegDiff\"\n[[variant]]\nlabel = \"RAND\"\neval_sets = { mode = \"rand\" }\n\
-         [[variant]]\nlabel = \"L={interp_len}\"\ntrain_grid = { interp_len = [10, 50, 100] }\n\
+         [[variant]]\nlabel = \"L={interp_len}\"\ntrain_grid = { interp_len = [15, 50, 100] }\n\
          [[variant]]\nlabel = \"lin\"\ntrain_sets = { interpolation = \"linear\" }\n",
     );
     // 5 model configs x 2 tasks x 2 seeds.

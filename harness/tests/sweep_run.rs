@@ -38,7 +38,7 @@ eval_sets = {{ mode = "rand" }}
 
 [[variant]]
 label = "L={{interp_len}} (w/o DTE)"
-train_grid = {{ interp_len = [10] }}
+train_grid = {{ interp_len = [15] }}
 eval_sets = {{ mode = "rand" }}
 "#
     )
@@ -138,7 +138,7 @@ fn killed_sweep_resumes_without_redoing_finished_jobs() {
     let before = snapshot(&finished);
     assert!(!evals_before.is_empty());
 
-    // 3 variants x 2 seeds; models: default L and L = 10 per seed.
+    // 3 variants x 2 seeds; models: default L and L = 15 per seed.
     let rerun = Command::new(bin)
         .args([
             "sweep",
@@ -258,7 +258,7 @@ fn rerun_skips_shards_split_and_results_are_deterministic() {
             .iter()
             .map(|r| r.label.as_str())
             .collect::<Vec<_>>(),
-        ["SegDiff", "RAND", "L=10 (w/o DTE)"]
+        ["SegDiff", "RAND", "L=15 (w/o DTE)"]
     );
     for r in &table.rows {
         let c = r.cells[0].as_ref().unwrap();
@@ -273,7 +273,7 @@ fn rerun_skips_shards_split_and_results_are_deterministic() {
         .iter()
         .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
         .collect();
-    // L from the RAND row's resolved config (25) and the L=10 row; no eta series here.
+    // L from the RAND row's resolved config (10) and the L=15 row; no eta series here.
     assert_eq!(names, ["ablation_L.png", "recon_hist.png"], "{report:?}");
     for p in &report.written {
         let bytes = std::fs::read(p).unwrap();
