@@ -11,25 +11,19 @@ use segbench::sweep::config::parse;
 use segbench::sweep::graph::expand;
 use segbench::sweep::run::{run_sweep, RunOptions};
 
+mod common;
+use common::{files_named, text, toy_sweep};
+
 /// A quick-sweep-shaped grid at toy scale: SegDiff (DTE and RAND) and DP (with and without
 /// temporal ensembling) on reach_target, with MLP noise nets of width 32, 30 training steps,
 /// 3 demos and 3 evaluation episodes.
-const SWEEP: &str = r#"
-name = "det"
-tasks = ["reach_target"]
-demos = [3]
-seeds = [0]
-
-[eval]
-episodes = 3
-n_envs = 3
-
-[defaults.segdiff]
-train_sets = { train_steps = 30, net = { kind = "mlp", hidden = [32] }, "recon.max_samples" = 16, "inference.sampling_steps" = 3, "inference.inversion_steps" = 3, "train.optim.lr_warmup_steps" = 5 }
-
-[defaults.dp]
-train_sets = { train_steps = 30, net = { kind = "mlp", hidden = [32] }, horizon = 8, "inference.n_action_steps" = 4, "inference.sampling_steps" = 3, "train.optim.lr_warmup_steps" = 5 }
-
+fn sweep() -> String {
+    toy_sweep(
+        "det",
+        "[0]",
+        3,
+        30,
+        r#"
 [[variant]]
 label = "SegDiff"
 
@@ -46,24 +40,8 @@ eval_sets = { temporal_ensembling = true }
 label = "DP (w/o TE)"
 policy = "dp"
 eval_sets = { temporal_ensembling = false }
-"#;
-
-fn files_named(root: &Path, name: &str) -> Vec<PathBuf> {
-    fn walk(d: &Path, name: &str, out: &mut Vec<PathBuf>) {
-        let Ok(rd) = std::fs::read_dir(d) else { return };
-        for e in rd.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(&p, name, out);
-            } else if p.file_name().and_then(|n| n.to_str()) == Some(name) {
-                out.push(p);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(root, name, &mut out);
-    out.sort();
-    out
+"#,
+    )
 }
 
 /// Fields that legitimately differ between runs: wall-clock timings (`*_s`, `*_ms`, counters
@@ -104,15 +82,16 @@ fn eval_results(root: &Path) -> BTreeMap<PathBuf, serde_json::Value> {
 fn two_runs_of_a_sweep_give_identical_tables_results_and_models() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("det.toml");
-    std::fs::write(&cfg, SWEEP).unwrap();
+    let sweep = sweep();
+    std::fs::write(&cfg, &sweep).unwrap();
 
     // Run 1: in this process, through the library.
     let a = dir.path().join("a");
-    let graph = expand(&parse(SWEEP, "det.toml").unwrap()).unwrap();
+    let graph = expand(&parse(&sweep, "det.toml").unwrap()).unwrap();
     assert_eq!((graph.trains.len(), graph.evals.len()), (2, 4));
     let s = run_sweep(
         &graph,
-        SWEEP,
+        &sweep,
         &RunOptions {
             progress: false,
             ..RunOptions::new(&a)
@@ -127,12 +106,7 @@ fn two_runs_of_a_sweep_give_identical_tables_results_and_models() {
         .args(["sweep", cfg.to_str().unwrap(), "--out", b.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(
-        run.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&run.stdout),
-        String::from_utf8_lossy(&run.stderr)
-    );
+    assert!(run.status.success(), "{}", text(&run));
 
     // The tables, byte for byte.
     let (table, res) = segbench::table::write_tables(&a).unwrap();

@@ -5,28 +5,21 @@
 //! refused unless `--reuse` / `--fresh`, and `--jobs 2` workers reproduce the same counts.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use segbench::regress::{parse_reference, read_reference, CellCount, COLUMNS};
 
+mod common;
+use common::{segbench, text, toy_sweep};
+
 /// SegDiff and DP at toy scale on reach_target (MLP noise nets of width 32, 30 steps,
 /// 3 demos, 4 evaluation episodes): two models, three cells.
-const SWEEP: &str = r#"
-name = "toy"
-tasks = ["reach_target"]
-demos = [3]
-seeds = [0]
-
-[eval]
-episodes = 4
-n_envs = 4
-
-[defaults.segdiff]
-train_sets = { train_steps = 30, net = { kind = "mlp", hidden = [32] }, "recon.max_samples" = 16, "inference.sampling_steps" = 3, "inference.inversion_steps" = 3, "train.optim.lr_warmup_steps" = 5 }
-
-[defaults.dp]
-train_sets = { train_steps = 30, net = { kind = "mlp", hidden = [32] }, horizon = 8, "inference.n_action_steps" = 4, "inference.sampling_steps" = 3, "train.optim.lr_warmup_steps" = 5 }
-
+fn sweep() -> String {
+    toy_sweep(
+        "toy",
+        "[0]",
+        4,
+        30,
+        r#"
 [[variant]]
 label = "SegDiff"
 
@@ -37,20 +30,7 @@ eval_sets = { mode = "rand" }
 [[variant]]
 label = "DP (w/o TE)"
 policy = "dp"
-"#;
-
-fn segbench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_segbench"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
+"#,
     )
 }
 
@@ -76,19 +56,18 @@ fn write_cells(path: &Path, header: &str, cells: &[CellCount]) {
 fn update_check_drop_missing_and_workers() {
     let dir = tempfile::tempdir().unwrap();
     let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
-    std::fs::write(p("toy.toml"), SWEEP).unwrap();
+    std::fs::write(p("toy.toml"), sweep()).unwrap();
     let (cfg, reference, out) = (p("toy.toml"), p("ref.csv"), p("out"));
 
+    // `segbench regress --sweep toy.toml --reference ref.csv` plus `extra`.
+    let check = |extra: &[&str]| {
+        let mut args = vec!["regress", "--sweep", &cfg, "--reference", &reference];
+        args.extend_from_slice(extra);
+        segbench(&args)
+    };
+
     // A check needs a reference, and says how to make one.
-    let o = segbench(&[
-        "regress",
-        "--sweep",
-        &cfg,
-        "--reference",
-        &reference,
-        "--out",
-        &out,
-    ]);
+    let o = check(&["--out", &out]);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("no such file") && text(&o).contains("--update"),
@@ -101,16 +80,7 @@ fn update_check_drop_missing_and_workers() {
     );
 
     // --update runs the sweep and writes the reference with its provenance.
-    let o = segbench(&[
-        "regress",
-        "--sweep",
-        &cfg,
-        "--reference",
-        &reference,
-        "--out",
-        &out,
-        "--update",
-    ]);
+    let o = check(&["--out", &out, "--update"]);
     assert!(o.status.success(), "{}", text(&o));
     let raw = std::fs::read_to_string(&reference).unwrap();
     assert!(
@@ -140,24 +110,11 @@ fn update_check_drop_missing_and_workers() {
     assert!(Path::new(&out).join("regress.md").is_file());
 
     // An output directory with results is refused unless asked to reuse or replace it.
-    let o = segbench(&[
-        "regress",
-        "--sweep",
-        &cfg,
-        "--reference",
-        &reference,
-        "--out",
-        &out,
-    ]);
+    let o = check(&["--out", &out]);
     assert!(!o.status.success());
     assert!(text(&o).contains("already holds results") && text(&o).contains("--reuse"));
 
     // Checking the same results against their own reference passes, every cell `ok`.
-    let check = |extra: &[&str]| {
-        let mut args = vec!["regress", "--sweep", &cfg, "--reference", &reference];
-        args.extend_from_slice(extra);
-        segbench(&args)
-    };
     let o = check(&["--out", &out, "--reuse"]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(

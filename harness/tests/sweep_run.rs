@@ -12,54 +12,31 @@ use segbench::sweep::graph::expand;
 use segbench::sweep::run::{run_sweep, RunOptions};
 use segbench::sweep::shard::Shard;
 
-/// Tiny training so that a sweep takes a few seconds: 3 demos, an MLP of width 32 (set explicitly: the quick profile is a transformer), 3 DDIM
-/// steps, 2 evaluation episodes.
+mod common;
+use common::{files_named, toy_sweep};
+
+/// Tiny training so that a sweep takes a few seconds (see [`toy_sweep`]), 2 evaluation
+/// episodes; the L = 15 variant trains a second model per seed.
 fn sweep_text(name: &str, seeds: &str, train_steps: u32) -> String {
-    format!(
+    toy_sweep(
+        name,
+        seeds,
+        2,
+        train_steps,
         r#"
-name = "{name}"
-tasks = ["reach_target"]
-demos = [3]
-seeds = {seeds}
-
-[eval]
-episodes = 2
-n_envs = 2
-
-[defaults.segdiff]
-train_sets = {{ train_steps = {train_steps}, net = {{ kind = "mlp", hidden = [32] }}, "recon.max_samples" = 16, "inference.sampling_steps" = 3, "inference.inversion_steps" = 3, "train.optim.lr_warmup_steps" = 5 }}
-
 [[variant]]
 label = "SegDiff"
 
 [[variant]]
 label = "RAND"
-eval_sets = {{ mode = "rand" }}
+eval_sets = { mode = "rand" }
 
 [[variant]]
-label = "L={{interp_len}} (w/o DTE)"
-train_grid = {{ interp_len = [15] }}
-eval_sets = {{ mode = "rand" }}
-"#
+label = "L={interp_len} (w/o DTE)"
+train_grid = { interp_len = [15] }
+eval_sets = { mode = "rand" }
+"#,
     )
-}
-
-fn files_named(root: &Path, name: &str) -> Vec<PathBuf> {
-    fn walk(d: &Path, name: &str, out: &mut Vec<PathBuf>) {
-        let Ok(rd) = std::fs::read_dir(d) else { return };
-        for e in rd.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(&p, name, out);
-            } else if p.file_name().and_then(|n| n.to_str()) == Some(name) {
-                out.push(p);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(root, name, &mut out);
-    out.sort();
-    out
 }
 
 fn snapshot(files: &[PathBuf]) -> BTreeMap<PathBuf, (SystemTime, Vec<u8>)> {

@@ -1,0 +1,92 @@
+//! Helpers shared by the harness's integration tests: toy sweeps small enough to train and
+//! evaluate in seconds, running the `segbench` binary, and finding result files in a sweep's
+//! output tree. Each test binary uses a subset, hence the `dead_code` allowance.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// SegDiff train settings at toy scale: an MLP noise net of width 32 (set explicitly: the
+/// quick profile is a transformer), 3 DDIM sampling / inversion steps, 16 reconstruction
+/// samples for the threshold, a 5-step warmup.
+pub fn segdiff_toy_sets(train_steps: u32) -> String {
+    format!(
+        r#"{{ train_steps = {train_steps}, net = {{ kind = "mlp", hidden = [32] }}, "recon.max_samples" = 16, "inference.sampling_steps" = 3, "inference.inversion_steps" = 3, "train.optim.lr_warmup_steps" = 5 }}"#
+    )
+}
+
+/// DP train settings at toy scale: the same MLP, horizon 8 with 4 executed actions, 3 DDIM steps.
+pub fn dp_toy_sets(train_steps: u32) -> String {
+    format!(
+        r#"{{ train_steps = {train_steps}, net = {{ kind = "mlp", hidden = [32] }}, horizon = 8, "inference.n_action_steps" = 4, "inference.sampling_steps" = 3, "train.optim.lr_warmup_steps" = 5 }}"#
+    )
+}
+
+/// A toy sweep on reach_target with 3 demos: `episodes` evaluation episodes (all in one batch),
+/// SegDiff and DP defaults from [`segdiff_toy_sets`] / [`dp_toy_sets`], then `variants`
+/// (`[[variant]]` tables) verbatim.
+pub fn toy_sweep(
+    name: &str,
+    seeds: &str,
+    episodes: u32,
+    train_steps: u32,
+    variants: &str,
+) -> String {
+    format!(
+        r#"
+name = "{name}"
+tasks = ["reach_target"]
+demos = [3]
+seeds = {seeds}
+
+[eval]
+episodes = {episodes}
+n_envs = {episodes}
+
+[defaults.segdiff]
+train_sets = {segdiff}
+
+[defaults.dp]
+train_sets = {dp}
+{variants}"#,
+        segdiff = segdiff_toy_sets(train_steps),
+        dp = dp_toy_sets(train_steps),
+    )
+}
+
+/// Runs the `segbench` binary built for these tests.
+pub fn segbench(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_segbench"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// A finished process's stdout and stderr, for assertions and failure messages.
+pub fn text(o: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Every file called `name` under `root` (recursively), sorted; none if `root` is missing.
+pub fn files_named(root: &Path, name: &str) -> Vec<PathBuf> {
+    fn walk(d: &Path, name: &str, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = std::fs::read_dir(d) else { return };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, name, out);
+            } else if p.file_name().and_then(|n| n.to_str()) == Some(name) {
+                out.push(p);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(root, name, &mut out);
+    out.sort();
+    out
+}
