@@ -24,7 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::{Env, ObsHistory, ObsLayout, Policy, Telemetry};
 use segbench_policies::act::{train_act, ActConfig};
-use segbench_policies::cond_model::TrainProgress;
+use segbench_policies::cond_model::{CondModelSpec, TrainProgress};
+use segbench_policies::diffusion::TrainConfig;
 use segbench_policies::dp::{train_dp, DpConfig};
 use segbench_policies::registry;
 use segbench_policies::segdiff::{train_segdiff, SegDiffConfig, TrainEpisode};
@@ -540,7 +541,9 @@ fn train_policy(
     let hash = format!("bench:{task}:{}", demos.len());
     let mut marks = Vec::new();
     let err = |e| policy_err(policy, e);
-    let trained = match policy {
+    // Each arm trains and saves, and returns (parameter count, batch size, training samples,
+    // what the PyTorch reference needs to rebuild the same network and optimiser).
+    let (params, batch_size, n, torch_spec) = match policy {
         "segdiff" => {
             let mut c = SegDiffConfig::profile(size).map_err(err)?;
             c.train_steps = total;
@@ -550,20 +553,9 @@ fn train_policy(
             })
             .map_err(err)?;
             model.save(&weights).map_err(err)?;
-            let n = model.meta.train_samples;
-            Trained {
-                params: model.model.params.num_elements(),
-                train: train_timing(&marks, cfg.train_warmup, c.batch_size.min(n).max(1), n)?,
-                torch_spec: serde_json::json!({
-                    "net": to_json(&model.meta.model.net),
-                    "shape": to_json(&model.meta.model.shape),
-                    "diffusion": to_json(&model.meta.model.diffusion),
-                    "optim": to_json(&c.train.optim),
-                    "use_ema": c.train.use_ema,
-                    "ema": to_json(&c.train.ema),
-                }),
-                weights,
-            }
+            let spec = diffusion_torch_spec(&model.meta.model, &c.train);
+            let params = model.model.params.num_elements();
+            (params, c.batch_size, model.meta.train_samples, spec)
         }
         "dp" => {
             let mut c = DpConfig::profile(size).map_err(err)?;
@@ -574,20 +566,9 @@ fn train_policy(
             })
             .map_err(err)?;
             model.save(&weights).map_err(err)?;
-            let n = model.meta.train_samples;
-            Trained {
-                params: model.model.params.num_elements(),
-                train: train_timing(&marks, cfg.train_warmup, c.batch_size.min(n).max(1), n)?,
-                torch_spec: serde_json::json!({
-                    "net": to_json(&model.meta.model.net),
-                    "shape": to_json(&model.meta.model.shape),
-                    "diffusion": to_json(&model.meta.model.diffusion),
-                    "optim": to_json(&c.train.optim),
-                    "use_ema": c.train.use_ema,
-                    "ema": to_json(&c.train.ema),
-                }),
-                weights,
-            }
+            let spec = diffusion_torch_spec(&model.meta.model, &c.train);
+            let params = model.model.params.num_elements();
+            (params, c.batch_size, model.meta.train_samples, spec)
         }
         "act" => {
             let mut c = ActConfig::profile(size).map_err(err)?;
@@ -597,22 +578,36 @@ fn train_policy(
             })
             .map_err(err)?;
             model.save(&weights).map_err(err)?;
-            let n = model.meta.train_samples;
-            Trained {
-                params: model.params.num_elements(),
-                train: train_timing(&marks, cfg.train_warmup, c.batch_size.min(n).max(1), n)?,
-                torch_spec: serde_json::json!({
-                    "net": to_json(&c.net),
-                    "tokens": to_json(&model.meta.tokens),
-                    "kl_weight": c.kl_weight,
-                    "optim": to_json(&c.optim),
-                }),
-                weights,
-            }
+            let spec = serde_json::json!({
+                "net": to_json(&c.net),
+                "tokens": to_json(&model.meta.tokens),
+                "kl_weight": c.kl_weight,
+                "optim": to_json(&c.optim),
+            });
+            let params = model.params.num_elements();
+            (params, c.batch_size, model.meta.train_samples, spec)
         }
         other => return Err(invalid("bench policy", other, POLICIES.join(", "))),
     };
-    Ok(trained)
+    Ok(Trained {
+        params,
+        train: train_timing(&marks, cfg.train_warmup, batch_size.min(n).max(1), n)?,
+        torch_spec,
+        weights,
+    })
+}
+
+/// What the PyTorch reference needs to rebuild a SegDiff or DP diffusion model (they share
+/// the conditional model): network, data shape, noise schedule, optimiser and EMA.
+fn diffusion_torch_spec(model: &CondModelSpec, train: &TrainConfig) -> serde_json::Value {
+    serde_json::json!({
+        "net": to_json(&model.net),
+        "shape": to_json(&model.shape),
+        "diffusion": to_json(&model.diffusion),
+        "optim": to_json(&train.optim),
+        "use_ema": train.use_ema,
+        "ema": to_json(&train.ema),
+    })
 }
 
 /// What one timed `act` call did, read from the policy's telemetry.
