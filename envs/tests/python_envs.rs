@@ -10,6 +10,9 @@
 
 #![cfg(feature = "python")]
 
+mod common;
+
+use common::{assert_gripper_toggles_only_while_stopped, assert_keyposes_held, bits};
 use segbench_core::{Action, Env, EnvError, Observation};
 use segbench_envs::{make, Backend, TASKS};
 
@@ -18,10 +21,6 @@ const ROBOSUITE: &[(&str, usize)] = &[
     ("robosuite_can-v0", 14),
     ("robosuite_square-v0", 14),
 ];
-
-fn bits(v: &[f32]) -> Vec<u32> {
-    v.iter().map(|x| x.to_bits()).collect()
-}
 
 /// The action holding the current hand pose, gripper open.
 fn hold(env: &dyn Env, obs: &Observation) -> Action {
@@ -238,21 +237,8 @@ fn experts_succeed_and_stop_at_keyposes() {
             }
             // Run to the plan's end, every keypose is a stop (arrival + a 2-step dwell, as in
             // the native suite) for keypose extraction; the gripper toggles only while stopped.
-            for k in &ep.keyposes {
-                let at: Vec<bool> = ep.actions.iter().map(|a| a == k).collect();
-                let longest = at.split(|&x| !x).map(|r| r.len()).max().unwrap_or(0);
-                assert!(longest >= 3, "{id}: keypose {k:?} held {longest} steps");
-            }
-            for w in ep.actions.windows(2) {
-                if w[0].gripper() != w[1].gripper() {
-                    assert_eq!(w[0].pos(), w[1].pos(), "{id}: gripper changed while moving");
-                    assert_eq!(
-                        w[0].quat(),
-                        w[1].quat(),
-                        "{id}: gripper changed while turning"
-                    );
-                }
-            }
+            assert_keyposes_held(id, &ep.actions, &ep.keyposes, |a, k| a == k);
+            assert_gripper_toggles_only_while_stopped(id, &ep.actions);
         }
     }
 }

@@ -1,15 +1,16 @@
-//! Tests of the second half of the native suite: open_drawer, turn_tap, package, banana and
-//! peg_insert. Fast tests: bit-exact determinism, seed sensitivity, a no-op never succeeding,
-//! expert success and the keypose contract on a few seeds, and one test per task of what makes
-//! it what it is (the drawer opens, the tap turns with the wrist, package's two approach modes,
-//! banana's perturbation and the expert's re-plan, peg_insert's tight clearance). The
-//! `#[ignore]`d `expert_success_rates` test measures the expert over 100 seeds per task (run:
-//! `cargo test -p segbench-envs --test tasks_part2 -- --ignored --nocapture`; environment
-//! variables SEGBENCH_SEEDS, SEGBENCH_FIRST_SEED and SEGBENCH_TASK change the range).
+//! What makes each task of the native suite's second half what it is: the drawer opens with its
+//! handle, the tap turns with the wrist, package has two approach modes, banana's object is
+//! moved once mid-episode and the expert re-plans, peg_insert needs millimetre precision. The
+//! contract every native task keeps (determinism, misuse errors, horizon, layout, expert
+//! success and keyposes) is tested for the whole registry in native_conformance.rs. The
+//! `#[ignore]`d `mode_and_perturbation_rates` prints package's mode split and how often banana
+//! is moved over 100 seeds (`-- --ignored --nocapture`; SEGBENCH_SEEDS changes the count).
 
-use segbench_core::{Action, Env, Expert, Observation};
+mod common;
+
+use common::{bits, drive, run_expert, Episode};
+use segbench_core::{Action, Env, Observation};
 use segbench_envs::expert::yaw_of;
-use segbench_envs::make;
 use segbench_envs::sim::{Quat, Vec3};
 use segbench_envs::task::{ExpertContext, NativeEnv, Task};
 use segbench_envs::tasks::banana::{Banana, PERTURB_DISTANCE, PERTURB_STEPS};
@@ -18,159 +19,8 @@ use segbench_envs::tasks::package::{approach_side, Package, Side};
 use segbench_envs::tasks::peg_insert::{PegInsert, SUCCESS_DEPTH};
 use segbench_envs::tasks::turn_tap::{TurnTap, SUCCESS_ANGLE};
 
-const TASKS: &[&str] = &[
-    "open_drawer-v0",
-    "turn_tap-v0",
-    "package-v0",
-    "banana-v0",
-    "peg_insert-v0",
-];
-
-fn bits(v: &[f32]) -> Vec<u32> {
-    v.iter().map(|x| x.to_bits()).collect()
-}
-
-/// One expert episode.
-struct Episode {
-    success: bool,
-    steps: usize,
-    obs: Vec<Observation>,
-    actions: Vec<Action>,
-    keyposes: Vec<Action>,
-    trace: Vec<(Vec<u32>, Vec<u32>)>,
-}
-
-/// Runs `expert` in `env` (already reset to `obs`) for up to `limit` steps; `tamper` may edit
-/// the observation the expert sees (not the env's).
-fn drive(
-    env: &mut dyn Env,
-    mut expert: Box<dyn Expert>,
-    mut obs: Observation,
-    limit: usize,
-    tamper: &dyn Fn(&mut Observation),
-) -> Episode {
-    let mut ep = Episode {
-        success: false,
-        steps: 0,
-        obs: vec![obs.clone()],
-        actions: Vec::new(),
-        keyposes: Vec::new(),
-        trace: Vec::new(),
-    };
-    for _ in 0..limit {
-        let mut seen = obs.clone();
-        tamper(&mut seen);
-        let a = expert.act(&seen).unwrap();
-        let s = env.step(&a).unwrap();
-        ep.actions.push(a);
-        ep.steps += 1;
-        ep.trace.push((bits(&s.obs.state), bits(&env.sim_state())));
-        obs = s.obs;
-        ep.obs.push(obs.clone());
-        if s.terminated || s.truncated {
-            ep.success = s.success;
-            break;
-        }
-    }
-    ep.keyposes = expert.planned_keyposes();
-    ep
-}
-
-fn run_expert(env: &mut dyn Env, seed: u64, limit: usize) -> Episode {
-    let obs = env.reset(seed).unwrap();
-    let expert = env.expert().expect("task has an expert");
-    drive(env, expert, obs, limit, &|_| {})
-}
-
 fn field<'a>(env: &dyn Env, obs: &'a Observation, name: &str) -> &'a [f32] {
     obs.get(&env.spec().obs_layout, name).unwrap()
-}
-
-#[test]
-fn same_seed_gives_identical_bits() {
-    for id in TASKS {
-        let mut a = make(id).unwrap();
-        let mut b = make(id).unwrap();
-        let ea = run_expert(a.as_mut(), 21, 100);
-        let eb = run_expert(b.as_mut(), 21, 100);
-        assert_eq!(ea.steps, eb.steps, "{id}");
-        assert!(ea.trace == eb.trace, "{id}: runs diverged");
-        let ec = run_expert(a.as_mut(), 21, 100);
-        assert!(ea.trace == ec.trace, "{id}: reset did not replay");
-    }
-}
-
-#[test]
-fn different_seeds_differ() {
-    for id in TASKS {
-        let mut env = make(id).unwrap();
-        let o0 = env.reset(0).unwrap();
-        let s0 = env.sim_state();
-        let o1 = env.reset(1).unwrap();
-        let s1 = env.sim_state();
-        assert_ne!(bits(&o0.state), bits(&o1.state), "{id}");
-        assert_ne!(bits(&s0), bits(&s1), "{id}");
-        // The task part of the observation (not only the gripper start) depends on the seed.
-        assert_ne!(bits(&o0.state[8..]), bits(&o1.state[8..]), "{id}");
-    }
-}
-
-#[test]
-fn holding_still_never_succeeds() {
-    for id in TASKS {
-        let mut env = make(id).unwrap();
-        let obs = env.reset(5).unwrap();
-        let p = field(env.as_ref(), &obs, "eef_pos").to_vec();
-        let q = field(env.as_ref(), &obs, "eef_quat").to_vec();
-        let hold = Action::new([p[0], p[1], p[2]], [q[0], q[1], q[2], q[3]], 0.0);
-        let max = env.spec().max_steps;
-        for t in 1..=max {
-            let s = env.step(&hold).unwrap();
-            assert!(!s.success, "{id}: holding still succeeded at step {t}");
-            assert_eq!(s.truncated, t == max, "{id}: truncation at {t}");
-        }
-    }
-}
-
-#[test]
-fn expert_succeeds_and_keeps_the_keypose_contract() {
-    let expected_keyposes = [2, 2, 3, 2, 3];
-    for (id, &n_kp) in TASKS.iter().zip(&expected_keyposes) {
-        let mut env = make(id).unwrap();
-        for seed in 0..5 {
-            let ep = run_expert(env.as_mut(), seed, usize::MAX);
-            assert!(
-                ep.success,
-                "{id} seed {seed}: expert failed after {} steps",
-                ep.steps
-            );
-            assert_eq!(
-                ep.keyposes.len(),
-                n_kp,
-                "{id} seed {seed}: {:?}",
-                ep.keyposes
-            );
-            // Every keypose but the last is reached and held (arrival + >= 2 dwell steps).
-            for k in &ep.keyposes[..n_kp - 1] {
-                let at: Vec<bool> = ep.actions.iter().map(|a| a.pos() == k.pos()).collect();
-                let longest = at.split(|&x| !x).map(<[bool]>::len).max().unwrap_or(0);
-                assert!(
-                    longest >= 3,
-                    "{id} seed {seed}: keypose held {longest} steps"
-                );
-            }
-            for w in ep.actions.windows(2) {
-                if w[0].gripper() != w[1].gripper() {
-                    assert_eq!(w[0].pos(), w[1].pos(), "{id}: gripper changed while moving");
-                    assert_eq!(
-                        w[0].quat(),
-                        w[1].quat(),
-                        "{id}: gripper changed while turning"
-                    );
-                }
-            }
-        }
-    }
 }
 
 #[test]
@@ -383,86 +233,33 @@ fn peg_needs_millimetre_precision() {
 }
 
 #[test]
-#[ignore = "slow: 100 expert episodes per task; run with --ignored --nocapture"]
-fn expert_success_rates() {
+#[ignore = "diagnostic: package's mode split and banana's perturbation rate over 100 seeds"]
+fn mode_and_perturbation_rates() {
     let seeds: u64 = std::env::var("SEGBENCH_SEEDS")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(100);
-    let first: u64 = std::env::var("SEGBENCH_FIRST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    let only = std::env::var("SEGBENCH_TASK").ok();
-    for id in TASKS {
-        if only.as_deref().is_some_and(|o| !id.starts_with(o)) {
-            continue;
-        }
-        let mut env = make(id).unwrap();
-        let t0 = std::time::Instant::now();
-        let mut steps = 0;
-        let mut failed = Vec::new();
-        for seed in first..first + seeds {
-            let ep = run_expert(env.as_mut(), seed, usize::MAX);
-            steps += ep.steps;
-            if !ep.success {
-                failed.push(seed);
-            }
-        }
-        let secs = t0.elapsed().as_secs_f64();
-        let ok = seeds as usize - failed.len();
-        println!(
-            "{id}: expert success {ok}/{seeds}, mean {:.1} steps, {:.0} control steps/s, failed seeds {failed:?}",
-            steps as f64 / seeds as f64,
-            steps as f64 / secs
-        );
-        if id.starts_with("package") {
-            let left = (first..first + seeds)
-                .filter(|&s| approach_side(s) == Side::Left)
-                .count();
-            println!(
-                "  package modes: {left} left / {} right",
-                seeds as usize - left
-            );
-        }
-        if id.starts_with("banana") {
-            let mut env = NativeEnv::new(Banana::default());
-            let moved = (first..first + seeds)
-                .filter(|&s| {
-                    run_expert(&mut env, s, usize::MAX);
-                    env.task().moved().is_some()
-                })
-                .count();
-            println!("  banana moved in {moved}/{seeds} episodes");
-        }
-        assert!(ok as f64 >= 0.95 * seeds as f64, "{id}: {ok}/{seeds}");
-    }
-}
-
-#[test]
-#[ignore = "diagnostic: prints one expert episode (SEGBENCH_TASK, SEGBENCH_SEED, SEGBENCH_FIELDS)"]
-fn print_expert_episode() {
-    let id = std::env::var("SEGBENCH_TASK").unwrap_or_else(|_| TASKS[0].to_string());
-    let seed: u64 = std::env::var("SEGBENCH_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    let only = std::env::var("SEGBENCH_FIELDS").unwrap_or_default();
-    let mut env = make(&id).unwrap();
-    let ep = run_expert(env.as_mut(), seed, usize::MAX);
-    let layout = env.spec().obs_layout.clone();
+    let left = (0..seeds)
+        .filter(|&s| approach_side(s) == Side::Left)
+        .count();
     println!(
-        "{id} seed {seed}: success {} after {} steps",
-        ep.success, ep.steps
+        "package modes: {left} left / {} right",
+        seeds as usize - left
     );
-    for (t, o) in ep.obs.iter().enumerate() {
-        let a = ep.actions.get(t).map(|a| a.0).unwrap_or_default();
-        let fields: Vec<String> = layout
-            .fields
-            .iter()
-            .filter(|f| only.is_empty() || only.split(',').any(|n| n == f.name))
-            .map(|f| format!("{}={:.3?}", f.name, o.get(&layout, &f.name).unwrap()))
-            .collect();
-        println!("{t:3} act={a:.3?} {}", fields.join(" "));
-    }
+    let mut env = NativeEnv::new(Banana::default());
+    let moved = (0..seeds)
+        .filter(|&s| {
+            run_expert(&mut env, s, usize::MAX);
+            env.task().moved().is_some()
+        })
+        .count();
+    println!("banana moved in {moved}/{seeds} episodes");
+    assert!(
+        left > 0 && left < seeds as usize,
+        "package needs both modes"
+    );
+    assert!(
+        moved as f64 >= 0.9 * seeds as f64,
+        "banana moved in {moved}/{seeds}"
+    );
 }
