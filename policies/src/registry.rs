@@ -129,6 +129,64 @@ pub fn checkpoint_policy_name(weights: &Path) -> Result<String> {
         })
 }
 
+/// A policy's training config as the registry resolves it: a named profile, then a TOML
+/// file, then dotted overrides, then the run's seed, then the config's own checks.
+pub trait RegistryConfig: Serialize + DeserializeOwned {
+    /// The named profile (`quick` / `paper`); an unknown name is an error naming both.
+    fn named_profile(name: &str) -> Result<Self>;
+    /// Sets the seed of weight initialisation and every training draw.
+    fn set_seed(&mut self, seed: u64);
+    /// Checks the config's invariants.
+    fn check(&self) -> Result<()>;
+}
+
+/// A policy's inference settings, which checkpoints store and `--set key=value` overrides
+/// (without retraining) at load time.
+pub trait InferenceOverrides: Clone {
+    /// Sets one field by its key; unknown keys and bad values are errors naming them.
+    fn override_key(&mut self, key: &str, value: &str) -> Result<()>;
+}
+
+/// `profile` + `config_toml` + `sets`, with `seed`, checked (see [`RegistryConfig`]).
+pub fn resolve_profile<C: RegistryConfig>(
+    profile: &str,
+    config_toml: Option<&str>,
+    sets: &[(String, String)],
+    seed: u64,
+) -> Result<C> {
+    let mut c: C = resolve_config(&C::named_profile(profile)?, config_toml, sets)?;
+    c.set_seed(seed);
+    c.check()?;
+    Ok(c)
+}
+
+/// [`resolve_profile`] as JSON: every policy's [`ResolveFn`].
+pub fn resolve_json<C: RegistryConfig>(
+    profile: &str,
+    config_toml: Option<&str>,
+    sets: &[(String, String)],
+    seed: u64,
+) -> Result<serde_json::Value> {
+    config_json(&resolve_profile::<C>(profile, config_toml, sets, seed)?)
+}
+
+/// A config as JSON (the resolved config written next to results).
+pub fn config_json<T: Serialize>(config: &T) -> Result<serde_json::Value> {
+    serde_json::to_value(config).map_err(|e| json_err("config", e))
+}
+
+/// A checkpoint's stored inference settings with the load-time `overrides` applied in order.
+pub fn with_overrides<I: InferenceOverrides>(
+    stored: &I,
+    overrides: &[(String, String)],
+) -> Result<I> {
+    let mut inf = stored.clone();
+    for (k, v) in overrides {
+        inf.override_key(k, v)?;
+    }
+    Ok(inf)
+}
+
 /// Resolves a config: `base`, then the TOML text's fields, then dotted overrides.
 ///
 /// Unknown keys are errors (the config types deny unknown fields); override values are

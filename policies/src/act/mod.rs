@@ -42,7 +42,10 @@ use crate::cond_model::{fit_normalizer, TrainProgress};
 use crate::dp::check_policy_field;
 use crate::dp::samples::action_window;
 use crate::nets::layers::Ctx;
-use crate::registry::{resolve_config, PolicyEntry, TrainOutput, TrainRequest};
+use crate::registry::{
+    config_json, resolve_json, resolve_profile, with_overrides, InferenceOverrides, PolicyEntry,
+    RegistryConfig, TrainOutput, TrainRequest,
+};
 use crate::segdiff::samples::{check_episode, TrainEpisode};
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
@@ -307,37 +310,12 @@ pub const fn registry_entry() -> PolicyEntry {
             "ACT-style CVAE transformer with action chunking and exponential temporal ensembling",
         train: train_entry,
         load: load_entry,
-        resolve: resolve_entry,
+        resolve: resolve_json::<ActConfig>,
     }
 }
 
-fn resolve_cfg(
-    profile: &str,
-    toml: Option<&str>,
-    sets: &[(String, String)],
-    seed: u64,
-) -> Result<ActConfig> {
-    let mut c: ActConfig = resolve_config(&ActConfig::profile(profile)?, toml, sets)?;
-    c.seed = seed;
-    c.validate()?;
-    Ok(c)
-}
-
-fn to_json<T: Serialize>(v: &T) -> Result<serde_json::Value> {
-    serde_json::to_value(v).map_err(|e| EngineError::invalid("config", e, "serialisable"))
-}
-
-fn resolve_entry(
-    profile: &str,
-    toml: Option<&str>,
-    sets: &[(String, String)],
-    seed: u64,
-) -> Result<serde_json::Value> {
-    to_json(&resolve_cfg(profile, toml, sets, seed)?)
-}
-
 fn train_entry(req: &TrainRequest, progress: &mut dyn FnMut(TrainProgress)) -> Result<TrainOutput> {
-    let cfg = resolve_cfg(req.profile, req.config_toml, req.sets, req.seed)?;
+    let cfg: ActConfig = resolve_profile(req.profile, req.config_toml, req.sets, req.seed)?;
     let model = train_act(
         req.episodes,
         &cfg,
@@ -359,7 +337,7 @@ fn train_entry(req: &TrainRequest, progress: &mut dyn FnMut(TrainProgress)) -> R
     });
     Ok(TrainOutput {
         weights: req.out.to_path_buf(),
-        resolved_config: to_json(&cfg)?,
+        resolved_config: config_json(&cfg)?,
         summary,
         recon: Vec::new(),
     })
@@ -371,11 +349,26 @@ fn load_entry(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let model = ActModel::load(weights, device)?;
-    let mut inf = model.meta.config.inference.clone();
-    for (k, v) in overrides {
-        inf.set(k, v)?;
-    }
+    let inf = with_overrides(&model.meta.config.inference, overrides)?;
     Ok(Box::new(ActPolicy::new(model, inf)?))
+}
+
+impl RegistryConfig for ActConfig {
+    fn named_profile(name: &str) -> Result<Self> {
+        ActConfig::profile(name)
+    }
+    fn set_seed(&mut self, seed: u64) {
+        self.seed = seed;
+    }
+    fn check(&self) -> Result<()> {
+        ActConfig::validate(self)
+    }
+}
+
+impl InferenceOverrides for ActInference {
+    fn override_key(&mut self, key: &str, value: &str) -> Result<()> {
+        ActInference::set(self, key, value)
+    }
 }
 
 #[cfg(test)]

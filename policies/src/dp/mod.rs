@@ -30,7 +30,10 @@ use crate::common::checkpoint::{
 };
 use crate::common::error::{EngineError, Result};
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
-use crate::registry::{resolve_config, PolicyEntry, TrainOutput, TrainRequest};
+use crate::registry::{
+    config_json, resolve_json, resolve_profile, with_overrides, InferenceOverrides, PolicyEntry,
+    RegistryConfig, TrainOutput, TrainRequest,
+};
 use crate::segdiff::samples::TrainEpisode;
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
@@ -160,37 +163,12 @@ pub const fn registry_entry() -> PolicyEntry {
         about: "Diffusion Policy: sliding-window action diffusion, with or without vanilla temporal ensembling",
         train: train_entry,
         load: load_entry,
-        resolve: resolve_entry,
+        resolve: resolve_json::<DpConfig>,
     }
 }
 
-fn resolve_cfg(
-    profile: &str,
-    toml: Option<&str>,
-    sets: &[(String, String)],
-    seed: u64,
-) -> Result<DpConfig> {
-    let mut c: DpConfig = resolve_config(&DpConfig::profile(profile)?, toml, sets)?;
-    c.train.seed = seed;
-    c.validate()?;
-    Ok(c)
-}
-
-fn to_json<T: Serialize>(v: &T) -> Result<serde_json::Value> {
-    serde_json::to_value(v).map_err(|e| EngineError::invalid("config", e, "serialisable"))
-}
-
-fn resolve_entry(
-    profile: &str,
-    toml: Option<&str>,
-    sets: &[(String, String)],
-    seed: u64,
-) -> Result<serde_json::Value> {
-    to_json(&resolve_cfg(profile, toml, sets, seed)?)
-}
-
 fn train_entry(req: &TrainRequest, progress: &mut dyn FnMut(TrainProgress)) -> Result<TrainOutput> {
-    let cfg = resolve_cfg(req.profile, req.config_toml, req.sets, req.seed)?;
+    let cfg: DpConfig = resolve_profile(req.profile, req.config_toml, req.sets, req.seed)?;
     let model = train_dp(
         req.episodes,
         &cfg,
@@ -210,7 +188,7 @@ fn train_entry(req: &TrainRequest, progress: &mut dyn FnMut(TrainProgress)) -> R
     });
     Ok(TrainOutput {
         weights: req.out.to_path_buf(),
-        resolved_config: to_json(&cfg)?,
+        resolved_config: config_json(&cfg)?,
         summary,
         recon: Vec::new(),
     })
@@ -222,11 +200,26 @@ fn load_entry(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let model = DpModel::load(weights, device)?;
-    let mut inf = model.meta.config.inference.clone();
-    for (k, v) in overrides {
-        inf.set(k, v)?;
-    }
+    let inf = with_overrides(&model.meta.config.inference, overrides)?;
     Ok(Box::new(DpPolicy::new(model, inf)?))
+}
+
+impl RegistryConfig for DpConfig {
+    fn named_profile(name: &str) -> Result<Self> {
+        DpConfig::profile(name)
+    }
+    fn set_seed(&mut self, seed: u64) {
+        self.train.seed = seed;
+    }
+    fn check(&self) -> Result<()> {
+        DpConfig::validate(self)
+    }
+}
+
+impl InferenceOverrides for DpInference {
+    fn override_key(&mut self, key: &str, value: &str) -> Result<()> {
+        DpInference::set(self, key, value)
+    }
 }
 
 /// Small synthetic demonstrations shared by the DP and ACT unit tests.

@@ -21,7 +21,10 @@ use segbench_core::Policy;
 
 use crate::common::error::Result;
 use crate::cond_model::TrainProgress;
-use crate::registry::{resolve_config, PolicyEntry, TrainOutput, TrainRequest};
+use crate::registry::{
+    config_json, resolve_json, resolve_profile, with_overrides, InferenceOverrides, PolicyEntry,
+    RegistryConfig, TrainOutput, TrainRequest,
+};
 
 /// The registry line of SegDiff.
 pub const fn registry_entry() -> PolicyEntry {
@@ -30,34 +33,12 @@ pub const fn registry_entry() -> PolicyEntry {
         about: "SegDiff: segmented trajectory diffusion with dynamic temporal ensembling",
         train: train_entry,
         load: load_entry,
-        resolve: resolve_entry,
+        resolve: resolve_json::<SegDiffConfig>,
     }
 }
 
-fn resolve_cfg(
-    profile: &str,
-    toml: Option<&str>,
-    sets: &[(String, String)],
-    seed: u64,
-) -> Result<SegDiffConfig> {
-    let mut c: SegDiffConfig = resolve_config(&SegDiffConfig::profile(profile)?, toml, sets)?;
-    c.train.seed = seed;
-    c.validate()?;
-    Ok(c)
-}
-
-fn resolve_entry(
-    profile: &str,
-    toml: Option<&str>,
-    sets: &[(String, String)],
-    seed: u64,
-) -> Result<serde_json::Value> {
-    let c = resolve_cfg(profile, toml, sets, seed)?;
-    serde_json::to_value(c).map_err(|e| crate::EngineError::invalid("config", e, "serialisable"))
-}
-
 fn train_entry(req: &TrainRequest, progress: &mut dyn FnMut(TrainProgress)) -> Result<TrainOutput> {
-    let cfg = resolve_cfg(req.profile, req.config_toml, req.sets, req.seed)?;
+    let cfg: SegDiffConfig = resolve_profile(req.profile, req.config_toml, req.sets, req.seed)?;
     let (model, recon) = train_segdiff(
         req.episodes,
         &cfg,
@@ -76,8 +57,7 @@ fn train_entry(req: &TrainRequest, progress: &mut dyn FnMut(TrainProgress)) -> R
     });
     Ok(TrainOutput {
         weights: req.out.to_path_buf(),
-        resolved_config: serde_json::to_value(&cfg)
-            .map_err(|e| crate::EngineError::invalid("config", e, "serialisable"))?,
+        resolved_config: config_json(&cfg)?,
         summary,
         recon: recon.sample.into_iter().zip(recon.rmse).collect(),
     })
@@ -89,9 +69,24 @@ fn load_entry(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let model = SegDiffModel::load(weights, device)?;
-    let mut inf = model.meta.config.inference.clone();
-    for (k, v) in overrides {
-        inf.set(k, v)?;
-    }
+    let inf = with_overrides(&model.meta.config.inference, overrides)?;
     Ok(Box::new(SegDiffPolicy::new(model, inf)?))
+}
+
+impl RegistryConfig for SegDiffConfig {
+    fn named_profile(name: &str) -> Result<Self> {
+        SegDiffConfig::profile(name)
+    }
+    fn set_seed(&mut self, seed: u64) {
+        self.train.seed = seed;
+    }
+    fn check(&self) -> Result<()> {
+        SegDiffConfig::validate(self)
+    }
+}
+
+impl InferenceOverrides for SegDiffInference {
+    fn override_key(&mut self, key: &str, value: &str) -> Result<()> {
+        SegDiffInference::set(self, key, value)
+    }
 }
