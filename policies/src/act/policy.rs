@@ -18,6 +18,7 @@ use crate::act::config::ActInference;
 use crate::act::{ActModel, POLICY_NAME};
 use crate::codec::{decode, decode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
+use crate::common::slots::{SlotState, Slots};
 use crate::dp::ensemble::{EnsembleWeights, TemporalEnsembler};
 
 #[derive(Debug)]
@@ -37,12 +38,21 @@ impl Slot {
     }
 }
 
+impl SlotState for Slot {
+    fn fresh(_seed: u64) -> Self {
+        Slot::new()
+    }
+    fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+}
+
 /// The ACT-style policy (implements [`Policy`]).
 #[derive(Debug)]
 pub struct ActPolicy {
     model: ActModel,
     inference: ActInference,
-    slots: Vec<Slot>,
+    slots: Slots<Slot>,
 }
 
 impl ActPolicy {
@@ -52,7 +62,7 @@ impl ActPolicy {
         Ok(ActPolicy {
             model,
             inference,
-            slots: Vec::new(),
+            slots: Slots::default(),
         })
     }
 
@@ -151,39 +161,23 @@ impl Policy for ActPolicy {
         1
     }
 
-    fn reset(&mut self, n_envs: usize, _seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots = (0..n_envs).map(|_| Slot::new()).collect();
+    fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
+        self.slots.reset(n_envs, seed);
         Ok(())
     }
 
-    fn reset_slot(&mut self, slot: usize, _seed: u64) -> std::result::Result<(), PolicyError> {
-        let n = self.slots.len();
-        let s = self.slots.get_mut(slot).ok_or(PolicyError::BatchSize {
-            expected: n,
-            got: slot + 1,
-        })?;
-        *s = Slot::new();
-        Ok(())
+    fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
+        self.slots.reset_slot(slot, seed)
     }
 
     fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        if self.slots.is_empty() {
-            return Err(PolicyError::NotReset {
-                policy: POLICY_NAME.into(),
-            });
-        }
-        if obs.len() != self.slots.len() {
-            return Err(PolicyError::BatchSize {
-                expected: self.slots.len(),
-                got: obs.len(),
-            });
-        }
+        self.slots.check_batch(POLICY_NAME, obs.len())?;
         self.step_batch(obs)
             .map_err(|e| e.into_policy_error(POLICY_NAME))
     }
 
     fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.iter().map(|s| s.telemetry.clone()).collect()
+        self.slots.telemetry()
     }
 }
 

@@ -1,7 +1,8 @@
 //! Shared machinery of the diffusion engine and the policies built on it: the error type,
 //! device and compute-thread selection, parameter storage with seeded initialisation,
 //! seeded random tensors, the min-max normalizer, EMA of weights, the optimizer with its
-//! learning-rate schedule and gradient clipping, and checkpoint I/O.
+//! learning-rate schedule and gradient clipping, checkpoint I/O, and the per-environment slots
+//! of a batched policy.
 
 pub mod checkpoint;
 pub mod device;
@@ -11,6 +12,7 @@ pub mod normalizer;
 pub mod optim;
 pub mod params;
 pub mod random;
+pub mod slots;
 
 pub use checkpoint::{
     load_checkpoint, load_weights, read_checkpoint_meta, save_checkpoint, sidecar_path,
@@ -23,3 +25,4 @@ pub use normalizer::MinMaxNormalizer;
 pub use optim::{clip_grad_norm, LrSchedule, LrScheduleKind, OptimConfig, Optimizer, StepStats};
 pub use params::{HostParam, Init, ParamBuilder, ParamStore};
 pub use random::{dropout_keep, dropout_mask, randn, uniform_timesteps};
+pub use slots::{SlotState, Slots};

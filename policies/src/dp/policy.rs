@@ -27,6 +27,7 @@ use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
 use crate::codec::{decode, decode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
 use crate::common::random::randn;
+use crate::common::slots::{SlotState, Slots};
 use crate::dp::config::DpInference;
 use crate::dp::ensemble::{EnsembleWeights, TemporalEnsembler};
 use crate::dp::{DpModel, POLICY_NAME};
@@ -52,12 +53,21 @@ impl Slot {
     }
 }
 
+impl SlotState for Slot {
+    fn fresh(seed: u64) -> Self {
+        Slot::new(seed)
+    }
+    fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+}
+
 /// The Diffusion Policy (implements [`Policy`]).
 #[derive(Debug)]
 pub struct DpPolicy {
     model: DpModel,
     inference: DpInference,
-    slots: Vec<Slot>,
+    slots: Slots<Slot>,
 }
 
 impl DpPolicy {
@@ -68,7 +78,7 @@ impl DpPolicy {
         Ok(DpPolicy {
             model,
             inference,
-            slots: Vec::new(),
+            slots: Slots::default(),
         })
     }
 
@@ -189,40 +199,22 @@ impl Policy for DpPolicy {
     }
 
     fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots = (0..n_envs)
-            .map(|i| Slot::new(seed.wrapping_add(i as u64)))
-            .collect();
+        self.slots.reset(n_envs, seed);
         Ok(())
     }
 
     fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        let n = self.slots.len();
-        let s = self.slots.get_mut(slot).ok_or(PolicyError::BatchSize {
-            expected: n,
-            got: slot + 1,
-        })?;
-        *s = Slot::new(seed);
-        Ok(())
+        self.slots.reset_slot(slot, seed)
     }
 
     fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        if self.slots.is_empty() {
-            return Err(PolicyError::NotReset {
-                policy: POLICY_NAME.into(),
-            });
-        }
-        if obs.len() != self.slots.len() {
-            return Err(PolicyError::BatchSize {
-                expected: self.slots.len(),
-                got: obs.len(),
-            });
-        }
+        self.slots.check_batch(POLICY_NAME, obs.len())?;
         self.step_batch(obs)
             .map_err(|e| e.into_policy_error(POLICY_NAME))
     }
 
     fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.iter().map(|s| s.telemetry.clone()).collect()
+        self.slots.telemetry()
     }
 }
 

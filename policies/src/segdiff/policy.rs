@@ -32,6 +32,7 @@ use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
 use crate::codec::{decode_all, encode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
 use crate::common::random::randn;
+use crate::common::slots::{SlotState, Slots};
 use crate::segdiff::config::SegDiffInference;
 use crate::segdiff::dte::{combine, Branch};
 use crate::segdiff::model::{SegDiffModel, POLICY_NAME};
@@ -63,6 +64,15 @@ impl Slot {
     }
 }
 
+impl SlotState for Slot {
+    fn fresh(seed: u64) -> Self {
+        Slot::new(seed)
+    }
+    fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+}
+
 /// A keypose executed after its segment ended (module header, step 1).
 #[derive(Debug, Clone, Copy)]
 struct Hold {
@@ -83,7 +93,7 @@ pub struct SegDiffPolicy {
     model: SegDiffModel,
     inference: SegDiffInference,
     delta: f32,
-    slots: Vec<Slot>,
+    slots: Slots<Slot>,
     eef_pos: std::ops::Range<usize>,
     gripper: Option<usize>,
 }
@@ -115,7 +125,7 @@ impl SegDiffPolicy {
             model,
             inference,
             delta,
-            slots: Vec::new(),
+            slots: Slots::default(),
             eef_pos,
             gripper,
         })
@@ -358,7 +368,7 @@ impl SegDiffPolicy {
             }
         }
         let mut actions = Vec::with_capacity(obs.len());
-        for slot in &mut self.slots {
+        for slot in self.slots.iter_mut() {
             let a = slot
                 .queue
                 .pop_front()
@@ -379,39 +389,21 @@ impl Policy for SegDiffPolicy {
     }
 
     fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots = (0..n_envs)
-            .map(|i| Slot::new(seed.wrapping_add(i as u64)))
-            .collect();
+        self.slots.reset(n_envs, seed);
         Ok(())
     }
 
     fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        let n = self.slots.len();
-        let s = self.slots.get_mut(slot).ok_or(PolicyError::BatchSize {
-            expected: n,
-            got: slot + 1,
-        })?;
-        *s = Slot::new(seed);
-        Ok(())
+        self.slots.reset_slot(slot, seed)
     }
 
     fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        if self.slots.is_empty() {
-            return Err(PolicyError::NotReset {
-                policy: POLICY_NAME.into(),
-            });
-        }
-        if obs.len() != self.slots.len() {
-            return Err(PolicyError::BatchSize {
-                expected: self.slots.len(),
-                got: obs.len(),
-            });
-        }
+        self.slots.check_batch(POLICY_NAME, obs.len())?;
         self.step_batch(obs).map_err(|e| self.err(e))
     }
 
     fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.iter().map(|s| s.telemetry.clone()).collect()
+        self.slots.telemetry()
     }
 }
 
