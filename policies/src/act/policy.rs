@@ -9,30 +9,29 @@
 //! per-episode seed has nothing to draw; slots that predict in a step share one batched
 //! forward pass.
 
-use std::collections::VecDeque;
 use std::time::Instant;
 
 use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
 
 use crate::act::config::ActInference;
 use crate::act::{ActModel, POLICY_NAME};
-use crate::codec::{decode, decode_all, ENC_DIM};
+use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::slots::{SlotState, Slots};
-use crate::dp::ensemble::{EnsembleWeights, TemporalEnsembler};
+use crate::dp::chunk_exec::ChunkExecutor;
+use crate::dp::ensemble::EnsembleWeights;
 
 #[derive(Debug)]
 struct Slot {
-    queue: VecDeque<Action>,
-    ensemble: TemporalEnsembler,
+    /// Queued or overlapping predictions.
+    exec: ChunkExecutor,
     telemetry: Telemetry,
 }
 
 impl Slot {
     fn new() -> Self {
         Slot {
-            queue: VecDeque::new(),
-            ensemble: TemporalEnsembler::new(ENC_DIM),
+            exec: ChunkExecutor::new(),
             telemetry: Telemetry::default(),
         }
     }
@@ -83,7 +82,7 @@ impl ActPolicy {
         let mut predict = Vec::new();
         let mut rows = Vec::new();
         for (i, hist) in obs.iter().enumerate() {
-            if te || self.slots[i].queue.is_empty() {
+            if self.slots[i].exec.needs_prediction(te) {
                 let cur = hist.current().ok_or_else(|| {
                     EngineError::invalid("observation history", "empty", "1+ frames")
                 })?;
@@ -102,16 +101,9 @@ impl ActPolicy {
             let cdim = k * ENC_DIM;
             for (j, &i) in predict.iter().enumerate() {
                 let chunk = &out[j * cdim..(j + 1) * cdim];
-                let slot = &mut self.slots[i];
-                if te {
-                    slot.ensemble.add(chunk);
-                } else {
-                    let n = self.inference.n_action_steps * ENC_DIM;
-                    let actions = decode_all(&chunk[..n]).map_err(|e| {
-                        EngineError::invalid("predicted chunk", e, "decodable actions")
-                    })?;
-                    slot.queue.extend(actions);
-                }
+                self.slots[i]
+                    .exec
+                    .add(te, chunk, self.inference.n_action_steps)?;
             }
         }
         let weights = EnsembleWeights::Exponential {
@@ -131,20 +123,7 @@ impl ActPolicy {
                 t.values.insert("inference_ms".into(), infer_ms);
                 t.values.insert("batch".into(), predict.len() as f64);
             }
-            let a = if te {
-                t.values
-                    .insert("ensemble_n".into(), slot.ensemble.count_now() as f64);
-                let row = slot.ensemble.pop(weights).ok_or_else(|| {
-                    EngineError::invalid("ensemble", "empty", "a prediction for this step")
-                })?;
-                decode(&row).map_err(|e| {
-                    EngineError::invalid("ensembled action", e, "a decodable action")
-                })?
-            } else {
-                slot.queue.pop_front().ok_or_else(|| {
-                    EngineError::invalid("action queue", "empty", "a planned action")
-                })?
-            };
+            let a = slot.exec.next_action(te, weights, &mut t)?;
             slot.telemetry = t;
             actions.push(a);
         }
@@ -184,6 +163,7 @@ impl Policy for ActPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::codec::{decode, decode_all};
     use crate::act::{train_act, ActConfig};
     use crate::dp::testutil;
     use candle_core::Device;

@@ -8,11 +8,13 @@
 //! sidecar with `policy = "dp"`, the resolved config, the network spec and normalizers,
 //! the observation layout, the task and the dataset hash.
 
+pub mod chunk_exec;
 pub mod config;
 pub mod ensemble;
 pub mod policy;
 pub mod samples;
 
+pub use chunk_exec::ChunkExecutor;
 pub use config::{DpConfig, DpInference};
 pub use ensemble::{EnsembleWeights, TemporalEnsembler};
 pub use policy::DpPolicy;

@@ -15,7 +15,6 @@
 //! All slots that predict in a step share one batched DDIM pass; a slot's actions depend
 //! only on its own seed and observations.
 
-use std::collections::VecDeque;
 use std::time::Instant;
 
 use candle_core::Tensor;
@@ -24,21 +23,20 @@ use rand_chacha::ChaCha8Rng;
 
 use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
 
-use crate::codec::{decode, decode_all, ENC_DIM};
+use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::random::randn;
 use crate::common::slots::{SlotState, Slots};
+use crate::dp::chunk_exec::ChunkExecutor;
 use crate::dp::config::DpInference;
-use crate::dp::ensemble::{EnsembleWeights, TemporalEnsembler};
+use crate::dp::ensemble::EnsembleWeights;
 use crate::dp::{DpModel, POLICY_NAME};
 
 #[derive(Debug)]
 struct Slot {
     rng: ChaCha8Rng,
-    /// Planned actions (without temporal ensembling).
-    queue: VecDeque<Action>,
-    /// Overlapping predictions (with temporal ensembling).
-    ensemble: TemporalEnsembler,
+    /// Queued or overlapping predictions.
+    exec: ChunkExecutor,
     telemetry: Telemetry,
 }
 
@@ -46,8 +44,7 @@ impl Slot {
     fn new(seed: u64) -> Self {
         Slot {
             rng: ChaCha8Rng::seed_from_u64(seed),
-            queue: VecDeque::new(),
-            ensemble: TemporalEnsembler::new(ENC_DIM),
+            exec: ChunkExecutor::new(),
             telemetry: Telemetry::default(),
         }
     }
@@ -102,7 +99,7 @@ impl DpPolicy {
         let mut predict = Vec::new();
         let mut cond_rows = Vec::new();
         for (i, hist) in obs.iter().enumerate() {
-            if te || self.slots[i].queue.is_empty() {
+            if self.slots[i].exec.needs_prediction(te) {
                 let frames = hist.last_n(to).map_err(|e| {
                     EngineError::invalid("observation history", e, "at least one frame")
                 })?;
@@ -135,16 +132,9 @@ impl DpPolicy {
             let first = (to - 1) * ENC_DIM;
             for (j, &i) in predict.iter().enumerate() {
                 let future = &out[j * tdim + first..(j + 1) * tdim];
-                let slot = &mut self.slots[i];
-                if te {
-                    slot.ensemble.add(future);
-                } else {
-                    let n = self.inference.n_action_steps * ENC_DIM;
-                    let actions = decode_all(&future[..n]).map_err(|e| {
-                        EngineError::invalid("predicted window", e, "decodable actions")
-                    })?;
-                    slot.queue.extend(actions);
-                }
+                self.slots[i]
+                    .exec
+                    .add(te, future, self.inference.n_action_steps)?;
             }
         }
         let weights = if self.inference.ensemble_m == 0.0 {
@@ -168,20 +158,7 @@ impl DpPolicy {
                 t.values.insert("sampling_ms".into(), sampling_ms);
                 t.values.insert("batch".into(), predict.len() as f64);
             }
-            let a = if te {
-                t.values
-                    .insert("ensemble_n".into(), slot.ensemble.count_now() as f64);
-                let row = slot.ensemble.pop(weights).ok_or_else(|| {
-                    EngineError::invalid("ensemble", "empty", "a prediction for this step")
-                })?;
-                decode(&row).map_err(|e| {
-                    EngineError::invalid("ensembled action", e, "a decodable action")
-                })?
-            } else {
-                slot.queue.pop_front().ok_or_else(|| {
-                    EngineError::invalid("action queue", "empty", "a planned action")
-                })?
-            };
+            let a = slot.exec.next_action(te, weights, &mut t)?;
             slot.telemetry = t;
             actions.push(a);
         }
@@ -221,6 +198,7 @@ impl Policy for DpPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::codec::{decode, decode_all};
     use crate::dp::testutil;
     use crate::dp::{train_dp, DpConfig};
     use candle_core::Device;

@@ -1,0 +1,84 @@
+//! Executing predicted action chunks, shared by DP and ACT. Without temporal ensembling a
+//! slot queues the first `n_action_steps` actions of a prediction and predicts again when the
+//! queue runs dry (receding horizon). With it, the slot predicts every step, every prediction
+//! goes into a [`TemporalEnsembler`], and the action executed is the weighted average of all
+//! predictions made for the current step.
+
+use std::collections::VecDeque;
+
+use segbench_core::{Action, Telemetry};
+
+use crate::codec::{decode, decode_all, ENC_DIM};
+use crate::common::error::{EngineError, Result};
+use crate::dp::ensemble::{EnsembleWeights, TemporalEnsembler};
+
+/// One slot's pending actions: a queue (without TE) or overlapping predictions (with TE).
+/// `te` below is the policy's `temporal_ensembling` setting, the same on every call.
+#[derive(Debug, Clone)]
+pub struct ChunkExecutor {
+    /// Planned actions (without temporal ensembling).
+    queue: VecDeque<Action>,
+    /// Overlapping predictions (with temporal ensembling).
+    ensemble: TemporalEnsembler,
+}
+
+impl ChunkExecutor {
+    /// An empty executor.
+    pub fn new() -> Self {
+        ChunkExecutor {
+            queue: VecDeque::new(),
+            ensemble: TemporalEnsembler::new(ENC_DIM),
+        }
+    }
+}
+
+impl Default for ChunkExecutor {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ChunkExecutor {
+    /// Whether the slot must predict this step (every step with TE, else when the queue is
+    /// empty).
+    pub fn needs_prediction(&self, te: bool) -> bool {
+        te || self.queue.is_empty()
+    }
+
+    /// Takes a prediction: encoded rows whose k-th row is for step `now + k`. Without TE only
+    /// the first `n_action_steps` rows are queued.
+    pub fn add(&mut self, te: bool, rows: &[f32], n_action_steps: usize) -> Result<()> {
+        if te {
+            self.ensemble.add(rows);
+            return Ok(());
+        }
+        let n = (n_action_steps * ENC_DIM).min(rows.len());
+        let actions = decode_all(&rows[..n])
+            .map_err(|e| EngineError::invalid("predicted chunk", e, "decodable actions"))?;
+        self.queue.extend(actions);
+        Ok(())
+    }
+
+    /// The action for the current step; with TE also records in `telemetry` how many
+    /// predictions were blended (`ensemble_n`).
+    pub fn next_action(
+        &mut self,
+        te: bool,
+        weights: EnsembleWeights,
+        telemetry: &mut Telemetry,
+    ) -> Result<Action> {
+        if !te {
+            return self
+                .queue
+                .pop_front()
+                .ok_or_else(|| EngineError::invalid("action queue", "empty", "a planned action"));
+        }
+        telemetry
+            .values
+            .insert("ensemble_n".into(), self.ensemble.count_now() as f64);
+        let row = self.ensemble.pop(weights).ok_or_else(|| {
+            EngineError::invalid("ensemble", "empty", "a prediction for this step")
+        })?;
+        decode(&row).map_err(|e| EngineError::invalid("ensembled action", e, "a decodable action"))
+    }
+}
