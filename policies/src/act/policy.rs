@@ -163,8 +163,8 @@ impl Policy for ActPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::codec::{decode, decode_all};
     use crate::act::{train_act, ActConfig};
+    use crate::codec::{decode, decode_all};
     use crate::dp::testutil;
     use candle_core::Device;
     use segbench_core::Observation;

@@ -75,18 +75,37 @@ fn cdf(x: f32) -> f32 {
     0.5 * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
-// ---------------------------------------------------------------- GELU (erf)
+// ---------------------------------------------------------------- element-wise activations
 
-struct Gelu;
-struct GeluGrad;
+/// An element-wise activation with its derivative, run as one fused op forward ([`Act`]) and
+/// one backward ([`ActGrad`]: `grad * f'(x)`), both monomorphised per activation.
+trait Activation: Send + Sync + 'static {
+    /// Name of the forward op.
+    const NAME: &'static str;
+    /// Name of the backward op.
+    const GRAD_NAME: &'static str;
+    /// `f(x)`.
+    fn value(x: f32) -> f32;
+    /// `f'(x)`.
+    fn derivative(x: f32) -> f32;
+}
 
-impl CustomOp1 for Gelu {
+struct Act<A: Activation>(std::marker::PhantomData<A>);
+struct ActGrad<A: Activation>(std::marker::PhantomData<A>);
+
+impl<A: Activation> Act<A> {
+    fn new() -> Self {
+        Act(std::marker::PhantomData)
+    }
+}
+
+impl<A: Activation> CustomOp1 for Act<A> {
     fn name(&self) -> &'static str {
-        "segbench-gelu"
+        A::NAME
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let x = slice(s, l, self.name())?;
-        let y = x.iter().map(|&v| v * cdf(v)).collect();
+        let y = x.iter().map(|&v| A::value(v)).collect();
         Ok((CpuStorage::F32(y), l.shape().clone()))
     }
     fn bwd(
@@ -95,13 +114,14 @@ impl CustomOp1 for Gelu {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<Option<Tensor>> {
-        Ok(Some(arg.apply_op2_no_bwd(&grad.contiguous()?, &GeluGrad)?))
+        let op = ActGrad::<A>(std::marker::PhantomData);
+        Ok(Some(arg.apply_op2_no_bwd(&grad.contiguous()?, &op)?))
     }
 }
 
-impl CustomOp2 for GeluGrad {
+impl<A: Activation> CustomOp2 for ActGrad<A> {
     fn name(&self) -> &'static str {
-        "segbench-gelu-grad"
+        A::GRAD_NAME
     }
     fn cpu_fwd(
         &self,
@@ -116,25 +136,36 @@ impl CustomOp2 for GeluGrad {
         let out = x
             .iter()
             .zip(g)
-            .map(|(&v, &gv)| gv * (cdf(v) + v * (-0.5 * v * v).exp() * INV_SQRT_2PI))
+            .map(|(&v, &gv)| gv * A::derivative(v))
             .collect();
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
 
 /// Exact (erf) GELU, `x * Phi(x)`.
+struct Gelu;
+
+impl Activation for Gelu {
+    const NAME: &'static str = "segbench-gelu";
+    const GRAD_NAME: &'static str = "segbench-gelu-grad";
+    #[inline(always)]
+    fn value(x: f32) -> f32 {
+        x * cdf(x)
+    }
+    #[inline(always)]
+    fn derivative(x: f32) -> f32 {
+        cdf(x) + x * (-0.5 * x * x).exp() * INV_SQRT_2PI
+    }
+}
+
+/// Exact (erf) GELU, `x * Phi(x)`.
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
     if fused(x) {
-        Ok(x.contiguous()?.apply_op1(Gelu)?)
+        Ok(x.contiguous()?.apply_op1(Act::<Gelu>::new())?)
     } else {
         Ok(x.gelu_erf()?)
     }
 }
-
-// ---------------------------------------------------------------- Mish
-
-struct Mish;
-struct MishGrad;
 
 #[inline(always)]
 fn softplus(x: f32) -> f32 {
@@ -142,57 +173,29 @@ fn softplus(x: f32) -> f32 {
     x.max(0.0) + (-x.abs()).exp().ln_1p()
 }
 
-impl CustomOp1 for Mish {
-    fn name(&self) -> &'static str {
-        "segbench-mish"
-    }
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = slice(s, l, self.name())?;
-        let y = x.iter().map(|&v| v * softplus(v).tanh()).collect();
-        Ok((CpuStorage::F32(y), l.shape().clone()))
-    }
-    fn bwd(
-        &self,
-        arg: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> candle_core::Result<Option<Tensor>> {
-        Ok(Some(arg.apply_op2_no_bwd(&grad.contiguous()?, &MishGrad)?))
-    }
-}
+/// Mish, `x * tanh(softplus(x))`.
+struct Mish;
 
-impl CustomOp2 for MishGrad {
-    fn name(&self) -> &'static str {
-        "segbench-mish-grad"
+impl Activation for Mish {
+    const NAME: &'static str = "segbench-mish";
+    const GRAD_NAME: &'static str = "segbench-mish-grad";
+    #[inline(always)]
+    fn value(x: f32) -> f32 {
+        x * softplus(x).tanh()
     }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        same_shape(l1, l2, self.name())?;
-        let x = slice(s1, l1, self.name())?;
-        let g = slice(s2, l2, self.name())?;
-        let out = x
-            .iter()
-            .zip(g)
-            .map(|(&v, &gv)| {
-                // d/dx x tanh(sp(x)) = tanh(sp) + x (1 - tanh(sp)^2) sigmoid(x)
-                let t = softplus(v).tanh();
-                let sig = 1.0 / (1.0 + (-v).exp());
-                gv * (t + v * (1.0 - t * t) * sig)
-            })
-            .collect();
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    #[inline(always)]
+    fn derivative(x: f32) -> f32 {
+        // d/dx x tanh(sp(x)) = tanh(sp) + x (1 - tanh(sp)^2) sigmoid(x)
+        let t = softplus(x).tanh();
+        let sig = 1.0 / (1.0 + (-x).exp());
+        t + x * (1.0 - t * t) * sig
     }
 }
 
 /// Mish, `x * tanh(softplus(x))`, numerically stable for large `|x|`.
 pub fn mish(x: &Tensor) -> Result<Tensor> {
     if fused(x) {
-        return Ok(x.contiguous()?.apply_op1(Mish)?);
+        return Ok(x.contiguous()?.apply_op1(Act::<Mish>::new())?);
     }
     // Composite fallback: capping the exponent at 20, where tanh(softplus) is 1 in f32,
     // avoids overflow and NaN gradients.
