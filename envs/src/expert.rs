@@ -461,6 +461,16 @@ impl WaypointExpert {
         Box::new(self)
     }
 
+    /// What most tasks' `Task::expert` returns: `plan` executed from the gripper's current
+    /// command with the gripper's own motion limits, boxed (`None` when the observation
+    /// layout has no `gripper` field).
+    pub fn for_plan(ctx: &ExpertContext<'_>, plan: Vec<PlanStep>) -> Option<Box<dyn Expert>> {
+        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
+        WaypointExpert::new(ctx, cfg, plan)
+            .ok()
+            .map(WaypointExpert::boxed)
+    }
+
     /// The last commanded keypose (pose + gripper).
     pub fn current(&self) -> KeyPose {
         self.current

@@ -6,13 +6,9 @@
 use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
-use super::{default_start, uniform};
-use crate::expert::{
-    nearest_yaw, top_down, yaw_of, MotionConfig, Move, Path, PlanStep, WaypointExpert,
-};
-use crate::sim::{
-    BodyKind, Gripper, GripperStart, Material, Pose, Quat, RigidBodyHandle, SimError, Vec3, World,
-};
+use super::{add_resting_cube, approach_and_close, cube_grasp, default_start, uniform};
+use crate::expert::{Move, PlanStep, WaypointExpert};
+use crate::sim::{Gripper, GripperStart, RigidBodyHandle, SimError, Vec3, World};
 use crate::task::{ExpertContext, Task};
 
 /// Cube half size (m).
@@ -53,15 +49,7 @@ impl Task for LiftCube {
         let x = uniform(rng, -0.12, 0.12);
         let y = uniform(rng, -0.12, 0.12);
         let yaw = uniform(rng, -std::f32::consts::PI, std::f32::consts::PI);
-        let pose = Pose::from_parts(Vec3::new(x, y, CUBE_HALF), Quat::from_rotation_z(yaw));
-        self.cube = world
-            .add_box(
-                BodyKind::Dynamic,
-                pose,
-                Vec3::splat(CUBE_HALF),
-                Material::with_mass(0.1),
-            )
-            .0;
+        self.cube = add_resting_cube(world, Vec3::new(x, y, 0.0), CUBE_HALF, yaw, 0.1);
         Ok(default_start(rng, 0.0))
     }
 
@@ -79,27 +67,10 @@ impl Task for LiftCube {
 
     fn expert(&self, ctx: &ExpertContext<'_>) -> Option<Box<dyn Expert>> {
         let cube = ctx.world.pose(self.cube).ok()?;
-        let start_yaw = yaw_of(ctx.gripper.target_quat());
-        let yaw = nearest_yaw(
-            yaw_of(cube.rotation),
-            std::f32::consts::FRAC_PI_2,
-            start_yaw,
-        );
-        let q = top_down(yaw);
-        let grasp = cube.translation + Vec3::new(0.0, 0.0, GRASP_OFFSET);
+        let (grasp, q) = cube_grasp(ctx, cube, GRASP_OFFSET);
         let lifted = grasp + Vec3::new(0.0, 0.0, LIFT_HEIGHT + 0.03);
-        let plan = vec![
-            PlanStep::Move(
-                Move::to(grasp, q)
-                    .path(Path::from_above(0.12))
-                    .rot_share(0.7),
-            ),
-            PlanStep::Grip(1.0),
-            PlanStep::Move(Move::to(lifted, q)),
-        ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        let [approach, close] = approach_and_close(grasp, q);
+        let plan = vec![approach, close, PlanStep::Move(Move::to(lifted, q))];
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

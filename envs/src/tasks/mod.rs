@@ -1,5 +1,6 @@
 //! The native task suite, one file per task, plus small helpers the task files share
-//! (seeded uniform draws, the default gripper start, reading poses from the world).
+//! (seeded uniform draws, the default gripper start, separated placements, a cube resting on
+//! the table, and the top-down cube pick that lift, place and stack start with).
 //!
 //! Adding a task: write `tasks/<name>.rs` implementing [`crate::task::Task`], add a `pub mod`
 //! line here and one line to [`crate::registry::TASKS`].
@@ -7,7 +8,9 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::sim::{GripperStart, Quat, Vec3};
+use crate::expert::{nearest_yaw, top_down, yaw_of, Move, Path, PlanStep};
+use crate::sim::{BodyKind, GripperStart, Material, Pose, Quat, RigidBodyHandle, Vec3, World};
+use crate::task::ExpertContext;
 
 pub mod banana;
 pub mod lift_cube;
@@ -72,4 +75,52 @@ pub fn separated_xy(
         out.push(p);
     }
     out
+}
+
+/// Adds a dynamic cube of half size `half` and `mass` (kg) resting on the table at `xy` (its z
+/// is ignored), turned `yaw` about the vertical.
+pub fn add_resting_cube(
+    world: &mut World,
+    xy: Vec3,
+    half: f32,
+    yaw: f32,
+    mass: f32,
+) -> RigidBodyHandle {
+    let pose = Pose::from_parts(Vec3::new(xy.x, xy.y, half), Quat::from_rotation_z(yaw));
+    world
+        .add_box(
+            BodyKind::Dynamic,
+            pose,
+            Vec3::splat(half),
+            Material::with_mass(mass),
+        )
+        .0
+}
+
+/// The top-down grasp of a cube at `cube`: the TCP `offset` above its centre, fingers across
+/// the pair of faces whose yaw is nearest the gripper's current command (a cube looks the same
+/// every quarter turn). Returns the grasp point and orientation.
+pub fn cube_grasp(ctx: &ExpertContext<'_>, cube: Pose, offset: f32) -> (Vec3, Quat) {
+    let yaw = nearest_yaw(
+        yaw_of(cube.rotation),
+        std::f32::consts::FRAC_PI_2,
+        yaw_of(ctx.gripper.target_quat()),
+    );
+    (
+        cube.translation + Vec3::new(0.0, 0.0, offset),
+        top_down(yaw),
+    )
+}
+
+/// The two plan steps of every pick: approach `grasp` from 12 cm above (turning to `q` in the
+/// first 70% of the move), then close.
+pub fn approach_and_close(grasp: Vec3, q: Quat) -> [PlanStep; 2] {
+    [
+        PlanStep::Move(
+            Move::to(grasp, q)
+                .path(Path::from_above(0.12))
+                .rot_share(0.7),
+        ),
+        PlanStep::Grip(1.0),
+    ]
 }

@@ -11,9 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
 use super::{default_start, uniform};
-use crate::expert::{
-    nearest_yaw, top_down, yaw_of, MotionConfig, Move, Path, PlanStep, WaypointExpert,
-};
+use crate::expert::{nearest_yaw, top_down, yaw_of, Move, Path, PlanStep, WaypointExpert};
 use crate::sim::{
     BodyKind, Gripper, GripperStart, ImpulseJointHandle, JointSpec, Material, MotorSpec, Pose,
     Quat, RigidBodyHandle, Shape, SimError, Vec3, World,
@@ -188,9 +186,6 @@ impl Task for OpenDrawer {
             PlanStep::Grip(1.0),
             PlanStep::Move(Move::to(pulled, q).speed(0.08)),
         ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

@@ -14,7 +14,7 @@ use segbench_core::Expert;
 
 use super::uniform;
 use crate::expert::{
-    expert_rng, nearest_yaw, top_down, yaw_of, MotionConfig, Move, Path, PlanStep, WaypointExpert,
+    expert_rng, nearest_yaw, top_down, yaw_of, Move, Path, PlanStep, WaypointExpert,
 };
 use crate::sim::{
     BodyKind, Gripper, GripperStart, Material, Pose, Quat, RigidBodyHandle, Shape, SimError, Vec3,
@@ -278,9 +278,6 @@ impl Package {
             PlanStep::Move(Move::to(drop, top_down(place_yaw)).path(Path::from_above(0.04))),
             PlanStep::Grip(0.0),
         ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

@@ -6,12 +6,12 @@
 use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
-use super::{default_start, separated_xy, uniform};
-use crate::expert::{
-    nearest_yaw, top_down, yaw_of, MotionConfig, Move, Path, PlanStep, WaypointExpert,
+use super::{
+    add_resting_cube, approach_and_close, cube_grasp, default_start, separated_xy, uniform,
 };
+use crate::expert::{Move, Path, PlanStep, WaypointExpert};
 use crate::sim::{
-    BodyKind, Gripper, GripperStart, Material, Pose, Quat, RigidBodyHandle, SimError, Vec3, World,
+    BodyKind, Gripper, GripperStart, Material, Pose, RigidBodyHandle, SimError, Vec3, World,
 };
 use crate::task::{ExpertContext, Task};
 
@@ -68,18 +68,7 @@ impl Task for PlaceOnTarget {
                 Material::sensor(),
             )
             .0;
-        let pose = Pose::from_parts(
-            xy[0] + Vec3::new(0.0, 0.0, CUBE_HALF),
-            Quat::from_rotation_z(yaw),
-        );
-        self.cube = world
-            .add_box(
-                BodyKind::Dynamic,
-                pose,
-                Vec3::splat(CUBE_HALF),
-                Material::with_mass(0.1),
-            )
-            .0;
+        self.cube = add_resting_cube(world, xy[0], CUBE_HALF, yaw, 0.1);
         Ok(default_start(rng, 0.0))
     }
 
@@ -104,28 +93,16 @@ impl Task for PlaceOnTarget {
     fn expert(&self, ctx: &ExpertContext<'_>) -> Option<Box<dyn Expert>> {
         let cube = ctx.world.pose(self.cube).ok()?;
         let pad = ctx.world.pos(self.pad).ok()?;
-        let yaw = nearest_yaw(
-            yaw_of(cube.rotation),
-            std::f32::consts::FRAC_PI_2,
-            yaw_of(ctx.gripper.target_quat()),
-        );
-        let q = top_down(yaw);
-        let grasp = cube.translation + Vec3::new(0.0, 0.0, GRASP_OFFSET);
+        let (grasp, q) = cube_grasp(ctx, cube, GRASP_OFFSET);
         // Release 4 mm above resting height: the cube drops gently instead of being pushed in.
         let place = Vec3::new(pad.x, pad.y, grasp.z + 0.004);
+        let [approach, close] = approach_and_close(grasp, q);
         let plan = vec![
-            PlanStep::Move(
-                Move::to(grasp, q)
-                    .path(Path::from_above(0.12))
-                    .rot_share(0.7),
-            ),
-            PlanStep::Grip(1.0),
+            approach,
+            close,
             PlanStep::Move(Move::to(place, q).path(Path::up_over_down(0.12, 0.12))),
             PlanStep::Grip(0.0),
         ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

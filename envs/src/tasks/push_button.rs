@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
 use super::{default_start, uniform};
-use crate::expert::{MotionConfig, Move, PlanStep, WaypointExpert};
+use crate::expert::{Move, PlanStep, WaypointExpert};
 use crate::sim::{
     BodyKind, Gripper, GripperStart, ImpulseJointHandle, JointSpec, Material, MotorSpec, Pose,
     Quat, RigidBodyHandle, SimError, Vec3, World,
@@ -117,9 +117,6 @@ impl Task for PushButton {
             PlanStep::Move(Move::to(above, q)),
             PlanStep::Move(Move::to(pressed, q).speed(0.05)),
         ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
 use super::{default_start, uniform_vec};
-use crate::expert::{MotionConfig, Move, PlanStep, WaypointExpert};
+use crate::expert::{Move, PlanStep, WaypointExpert};
 use crate::sim::{Gripper, GripperStart, RigidBodyHandle, SimError, Vec3, World};
 use crate::task::{ExpertContext, Task};
 
@@ -56,9 +56,6 @@ impl Task for ReachTarget {
     fn expert(&self, ctx: &ExpertContext<'_>) -> Option<Box<dyn Expert>> {
         let target = ctx.world.pos(self.target).ok()?;
         let plan = vec![PlanStep::Move(Move::to(target, ctx.gripper.target_quat()))];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
 use super::{default_start, uniform};
-use crate::expert::{MotionConfig, Move, Path, PlanStep, WaypointExpert};
+use crate::expert::{Move, Path, PlanStep, WaypointExpert};
 use crate::sim::{
     BodyKind, Gripper, GripperStart, Material, Pose, Quat, RigidBodyHandle, SimError, Vec3, World,
 };
@@ -134,9 +134,6 @@ impl Task for SlideBlock {
             ),
             PlanStep::Move(Move::to(end, q).speed(0.08)),
         ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

@@ -6,13 +6,11 @@
 use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
-use super::{default_start, separated_xy, uniform};
-use crate::expert::{
-    nearest_yaw, top_down, yaw_of, MotionConfig, Move, Path, PlanStep, WaypointExpert,
+use super::{
+    add_resting_cube, approach_and_close, cube_grasp, default_start, separated_xy, uniform,
 };
-use crate::sim::{
-    BodyKind, Gripper, GripperStart, Material, Pose, Quat, RigidBodyHandle, SimError, Vec3, World,
-};
+use crate::expert::{Move, Path, PlanStep, WaypointExpert};
+use crate::sim::{Gripper, GripperStart, RigidBodyHandle, SimError, Vec3, World};
 use crate::task::{ExpertContext, Task};
 
 /// Half size of the block that is picked (m).
@@ -65,30 +63,8 @@ impl Task for StackBlocks {
         let pi = std::f32::consts::PI;
         let yaw_a = uniform(rng, -pi, pi);
         let yaw_b = uniform(rng, -pi, pi);
-        let pa = Pose::from_parts(
-            xy[0] + Vec3::new(0.0, 0.0, A_HALF),
-            Quat::from_rotation_z(yaw_a),
-        );
-        let pb = Pose::from_parts(
-            xy[1] + Vec3::new(0.0, 0.0, B_HALF),
-            Quat::from_rotation_z(yaw_b),
-        );
-        self.a = world
-            .add_box(
-                BodyKind::Dynamic,
-                pa,
-                Vec3::splat(A_HALF),
-                Material::with_mass(0.1),
-            )
-            .0;
-        self.b = world
-            .add_box(
-                BodyKind::Dynamic,
-                pb,
-                Vec3::splat(B_HALF),
-                Material::with_mass(0.3),
-            )
-            .0;
+        self.a = add_resting_cube(world, xy[0], A_HALF, yaw_a, 0.1);
+        self.b = add_resting_cube(world, xy[1], B_HALF, yaw_b, 0.3);
         Ok(default_start(rng, 0.0))
     }
 
@@ -117,28 +93,16 @@ impl Task for StackBlocks {
     fn expert(&self, ctx: &ExpertContext<'_>) -> Option<Box<dyn Expert>> {
         let a = ctx.world.pose(self.a).ok()?;
         let b = ctx.world.pos(self.b).ok()?;
-        let yaw = nearest_yaw(
-            yaw_of(a.rotation),
-            std::f32::consts::FRAC_PI_2,
-            yaw_of(ctx.gripper.target_quat()),
-        );
-        let q = top_down(yaw);
-        let grasp = a.translation + Vec3::new(0.0, 0.0, GRASP_OFFSET);
+        let (grasp, q) = cube_grasp(ctx, a, GRASP_OFFSET);
         // Release 4 mm above the resting height on B.
         let place = Vec3::new(b.x, b.y, b.z + B_HALF + A_HALF + GRASP_OFFSET + 0.004);
+        let [approach, close] = approach_and_close(grasp, q);
         let plan = vec![
-            PlanStep::Move(
-                Move::to(grasp, q)
-                    .path(Path::from_above(0.12))
-                    .rot_share(0.7),
-            ),
-            PlanStep::Grip(1.0),
+            approach,
+            close,
             PlanStep::Move(Move::to(place, q).path(Path::up_over_down(0.12, 0.1))),
             PlanStep::Grip(0.0),
         ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }

@@ -12,9 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::Expert;
 
 use super::{default_start, uniform};
-use crate::expert::{
-    nearest_yaw, top_down, yaw_of, MotionConfig, Move, Path, PlanStep, WaypointExpert,
-};
+use crate::expert::{nearest_yaw, top_down, yaw_of, Move, Path, PlanStep, WaypointExpert};
 use crate::sim::{
     BodyKind, Gripper, GripperStart, ImpulseJointHandle, JointSpec, Material, MotorSpec, Pose,
     Quat, RigidBodyHandle, Shape, SimError, Vec3, World,
@@ -180,9 +178,6 @@ impl Task for TurnTap {
             // the hinge (up to 0.3 rad/s of jitter on some seeds), a released one comes to rest.
             PlanStep::Grip(0.0),
         ];
-        let cfg = MotionConfig::for_gripper(ctx.gripper.config());
-        WaypointExpert::new(ctx, cfg, plan)
-            .ok()
-            .map(WaypointExpert::boxed)
+        WaypointExpert::for_plan(ctx, plan)
     }
 }
