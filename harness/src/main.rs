@@ -66,7 +66,7 @@ enum Cmd {
         /// converted on load. `--dataset` is the same flag.
         #[arg(long, visible_alias = "dataset")]
         demos: PathBuf,
-        /// Use only the first N demos.
+        /// Use only the first N demos (an error if the file holds fewer).
         #[arg(long)]
         max_demos: Option<usize>,
         /// Training seed (paper: 0, 1, 2).

@@ -54,7 +54,14 @@ pub fn load_episodes(
     max_demos: Option<usize>,
 ) -> Result<(Vec<TrainEpisode>, Dataset, Option<ImportReport>), HarnessError> {
     let (ds, import) = robomimic_import::open_any(path)?;
-    let n = max_demos.unwrap_or(ds.demos.len()).min(ds.demos.len());
+    let n = max_demos.unwrap_or(ds.demos.len());
+    if n > ds.demos.len() {
+        return Err(HarnessError::Invalid {
+            what: format!("demo count for {}", path.display()),
+            value: n.to_string(),
+            accepted: format!("at most the {} demos the file holds", ds.demos.len()),
+        });
+    }
     let episodes = ds.demos[..n]
         .iter()
         .map(|d| TrainEpisode {

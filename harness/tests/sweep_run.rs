@@ -261,3 +261,96 @@ fn rerun_skips_shards_split_and_results_are_deterministic() {
         );
     }
 }
+
+#[test]
+fn existing_datasets_replace_collection_and_are_keyed_by_content() {
+    let dir = tempfile::tempdir().unwrap();
+    let collect = |n: &str, name: &str| {
+        let path = dir.path().join(name);
+        let o = common::segbench(&[
+            "collect",
+            "--task",
+            "reach_target",
+            "--episodes",
+            n,
+            "--out",
+            path.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", common::text(&o));
+        path
+    };
+    let four = collect("4", "four.hdf5");
+    let with_dataset = |path: &Path| {
+        let mut text = sweep_text("ds", "[0]", 30);
+        // Before the first [[variant]], so the table belongs to the sweep, not a variant.
+        let at = text.find("[defaults.segdiff]").unwrap();
+        text.insert_str(
+            at,
+            &format!(
+                "[datasets]\nreach_target = {:?}\n\n",
+                path.to_str().unwrap()
+            ),
+        );
+        text
+    };
+    let text = with_dataset(&four);
+    let graph = expand(&parse(&text, "ds.toml").unwrap()).unwrap();
+    assert_eq!(graph.collects.len(), 1);
+    assert_eq!(graph.collects[0].source.as_deref(), Some(four.as_path()));
+
+    // Nothing is collected; every training reads the file's first 3 demos.
+    let out = dir.path().join("out");
+    let s = run_sweep(&graph, &text, &opts(&out)).unwrap();
+    assert!(s.failed.is_empty(), "{:?}", s.failed);
+    assert_eq!(s.collect.ran, 0);
+    assert!(
+        !out.join("data").exists(),
+        "an existing dataset was collected"
+    );
+    let infos = files_named(&out, "train_info.json");
+    assert_eq!(infos.len(), 2);
+    for p in &infos {
+        let j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        assert_eq!(j["num_demos"], 3, "{}", p.display());
+        assert_eq!(j["demos"], four.to_str().unwrap());
+    }
+    assert_eq!(outcomes(&out).len(), 3);
+
+    // The key follows the file's content: the same demos elsewhere share it, other demos not.
+    let copy = dir.path().join("copy.hdf5");
+    std::fs::copy(&four, &copy).unwrap();
+    let same = expand(&parse(&with_dataset(&copy), "ds.toml").unwrap()).unwrap();
+    assert_eq!(same.trains[0].key, graph.trains[0].key);
+    let five = collect("5", "five.hdf5");
+    let other = expand(&parse(&with_dataset(&five), "ds.toml").unwrap()).unwrap();
+    assert_ne!(other.collects[0].key, graph.collects[0].key);
+    assert_ne!(other.trains[0].key, graph.trains[0].key);
+
+    // A file with too few demos fails the trainings with both counts; bad entries fail early.
+    let two = collect("2", "two.hdf5");
+    let text = with_dataset(&two);
+    let g = expand(&parse(&text, "ds.toml").unwrap()).unwrap();
+    let s = run_sweep(&g, &text, &opts(&dir.path().join("out2"))).unwrap();
+    assert_eq!(s.failed.iter().filter(|f| f.kind == "train").count(), 2);
+    assert!(
+        s.failed[0].error.contains('3') && s.failed[0].error.contains("the 2 demos"),
+        "{:?}",
+        s.failed
+    );
+    let err = |text: &str| {
+        expand(&parse(text, "ds.toml").unwrap())
+            .unwrap_err()
+            .to_string()
+    };
+    let e = err(&with_dataset(&dir.path().join("missing.hdf5")));
+    assert!(
+        e.contains("datasets.reach_target") && e.contains("missing.hdf5"),
+        "{e}"
+    );
+    let e = err(&with_dataset(&four).replace("reach_target = ", "lift_cube = "));
+    assert!(
+        e.contains("datasets.lift_cube") && e.contains("reach_target-v0"),
+        "{e}"
+    );
+}

@@ -32,6 +32,15 @@
 //! label = "eta={eta}"         # `{key}` is replaced by the axis value
 //! eval_grid = { eta = [0, 0.5, 1] }
 //! ```
+//!
+//! A task may train on an existing file instead of collected demos (a real robomimic dataset,
+//! or demos collected once elsewhere): `[datasets]` maps the task to the path, and each demo
+//! count takes that many demos from the start of the file.
+//!
+//! ```toml
+//! [datasets]
+//! robosuite_lift = "data/robomimic/lift/ph/low_dim.hdf5"
+//! ```
 
 use std::collections::BTreeMap;
 
@@ -69,6 +78,11 @@ pub struct SweepConfig {
     /// variant's own settings.
     #[serde(default)]
     pub defaults: BTreeMap<String, PolicyDefaults>,
+    /// Existing datasets by task (versioned or bare id -> path, relative to the working
+    /// directory): those tasks are not collected; a demo count N trains on the file's first N
+    /// demos (the file must hold at least N). Default: none (every task is collected).
+    #[serde(default)]
+    pub datasets: BTreeMap<String, std::path::PathBuf>,
     /// The rows. Required, non-empty.
     #[serde(default, rename = "variant")]
     pub variants: Vec<VariantSpec>,

@@ -54,15 +54,18 @@ pub struct Variant {
     pub seeds: Vec<u64>,
 }
 
-/// A demo collection job.
+/// A demo collection job, or (with `source`) an existing dataset the sweep reads instead.
 #[derive(Debug, Clone, Serialize)]
 pub struct CollectNode {
     /// Content key (hex SHA-256).
     pub key: String,
     /// Resolved task id.
     pub task: String,
-    /// Demos to collect.
+    /// Demos to collect (or to take from the start of `source`).
     pub n_demos: usize,
+    /// An existing dataset file (sweep field `datasets`): nothing is collected.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub source: Option<PathBuf>,
 }
 
 /// A training job.
@@ -150,9 +153,23 @@ pub fn short(key: &str) -> &str {
 }
 
 impl CollectNode {
-    /// Dataset path relative to the sweep's output directory.
+    /// Path of a collected dataset relative to the sweep's output directory.
     pub fn rel_path(&self) -> PathBuf {
         Path::new("data").join(format!("{}.hdf5", short(&self.key)))
+    }
+
+    /// The dataset file trainings read: `source`, else the collected file under `out`.
+    pub fn dataset_path(&self, out: &Path) -> PathBuf {
+        match &self.source {
+            Some(p) => p.clone(),
+            None => out.join(self.rel_path()),
+        }
+    }
+
+    /// How many demos a training takes from the file: all of a collected one, the first
+    /// `n_demos` of an existing one.
+    pub fn max_demos(&self) -> Option<usize> {
+        self.source.as_ref().map(|_| self.n_demos)
     }
 }
 
@@ -226,6 +243,55 @@ pub fn collect_key(task: &str, n_demos: usize) -> String {
         "n_demos": n_demos,
         "seeds": DEMO_SEED_SCHEME,
     }))
+}
+
+/// Key of `n_demos` demos taken from an existing dataset whose file has SHA-256 `file_sha256`
+/// (the content, not the path: a moved file keeps its key, an edited one gets a new key).
+pub fn dataset_key(file_sha256: &str, n_demos: usize) -> String {
+    hash_json(&serde_json::json!({
+        "v": KEY_VERSION,
+        "kind": "dataset",
+        "sha256": file_sha256,
+        "n_demos": n_demos,
+    }))
+}
+
+/// The sweep's `[datasets]` resolved: task id -> (path, file SHA-256). Every entry must name
+/// one of the sweep's tasks and an existing file.
+fn resolve_datasets(
+    cfg: &SweepConfig,
+    tasks: &[String],
+) -> Result<BTreeMap<String, (PathBuf, String)>, HarnessError> {
+    let mut out = BTreeMap::new();
+    for (name, path) in &cfg.datasets {
+        let field = format!("datasets.{name}");
+        let task = resolve_task(&field, name)?;
+        if !tasks.contains(&task) {
+            return Err(field_err(
+                &field,
+                name,
+                format!("one of the sweep's tasks ({})", tasks.join(", ")),
+            ));
+        }
+        if out.contains_key(&task) {
+            return Err(field_err(
+                &field,
+                name,
+                format!("one dataset per task (`{task}` has two)"),
+            ));
+        }
+        if !path.is_file() {
+            return Err(field_err(
+                &field,
+                path.display(),
+                "an existing dataset file (paths are relative to the working directory)",
+            ));
+        }
+        let sha = segbench_core::dataset::dataset_hash(path)
+            .map_err(|e| field_err(&field, path.display(), format!("a readable file ({e})")))?;
+        out.insert(task, (path.clone(), sha));
+    }
+    Ok(out)
 }
 
 /// Key of a training job.
@@ -539,6 +605,7 @@ pub fn expand(cfg: &SweepConfig) -> Result<JobGraph, HarnessError> {
         }
     }
     let variants = expand_variants(cfg, &tasks)?;
+    let datasets = resolve_datasets(cfg, &tasks)?;
 
     let mut collects: Vec<CollectNode> = Vec::new();
     let mut trains: Vec<TrainNode> = Vec::new();
@@ -552,12 +619,17 @@ pub fn expand(cfg: &SweepConfig) -> Result<JobGraph, HarnessError> {
         let mut checked_overrides = false;
         for task in &v.tasks {
             for &n_demos in &v.demos {
-                let ckey = collect_key(task, n_demos);
+                let source = datasets.get(task);
+                let ckey = match source {
+                    Some((_, sha)) => dataset_key(sha, n_demos),
+                    None => collect_key(task, n_demos),
+                };
                 if !collects.iter().any(|c| c.key == ckey) {
                     collects.push(CollectNode {
                         key: ckey.clone(),
                         task: task.clone(),
                         n_demos,
+                        source: source.map(|(p, _)| p.clone()),
                     });
                 }
                 for &seed in &v.seeds {

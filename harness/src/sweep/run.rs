@@ -147,9 +147,10 @@ fn read_json(path: &Path) -> Option<serde_json::Value> {
     serde_json::from_str(&text).ok()
 }
 
-/// Whether a collection's dataset exists.
+/// Whether a collection's dataset exists (an existing dataset is never collected: it is done
+/// while its file is there).
 pub fn collect_status(out: &Path, c: &CollectNode) -> Status {
-    if out.join(c.rel_path()).is_file() {
+    if c.dataset_path(out).is_file() {
         Status::Done
     } else {
         Status::Pending
@@ -185,7 +186,15 @@ pub fn eval_status(out: &Path, e: &EvalNode) -> Status {
 }
 
 fn describe_collect(c: &CollectNode) -> String {
-    format!("collect {} x{} demos", c.task, c.n_demos)
+    match &c.source {
+        Some(p) => format!(
+            "dataset {} ({}, first {} demos)",
+            c.task,
+            p.display(),
+            c.n_demos
+        ),
+        None => format!("collect {} x{} demos", c.task, c.n_demos),
+    }
 }
 
 fn describe_train(t: &TrainNode) -> String {
@@ -514,7 +523,7 @@ pub fn run_sweep(
             let desc = describe_train(t);
             let t0 = Instant::now();
             let bar = multi.add(progress::bar(train_units(t) as u64, &desc));
-            let res = run_train(out, t, &bar, &mut |steps| {
+            let res = run_train(out, t, c, &bar, &mut |steps| {
                 show_eta(eta.remaining_live(
                     pending_units,
                     1,
@@ -634,6 +643,13 @@ pub fn run_sweep(
 
 /// Collects a dataset under a name private to this process, then publishes it by rename.
 fn run_collect(out: &Path, c: &CollectNode, shard: Shard) -> Result<(), HarnessError> {
+    if let Some(src) = &c.source {
+        // Only reached when the file went missing after the sweep was expanded.
+        return Err(HarnessError::Io {
+            path: src.display().to_string(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "dataset file is gone"),
+        });
+    }
     let final_path = out.join(c.rel_path());
     let dir = final_path.parent().unwrap_or(out).to_path_buf();
     std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
@@ -670,6 +686,7 @@ fn run_collect(out: &Path, c: &CollectNode, shard: Shard) -> Result<(), HarnessE
 fn run_train(
     out: &Path,
     t: &TrainNode,
+    dataset: &CollectNode,
     bar: &ProgressBar,
     on_steps: &mut dyn FnMut(u64),
 ) -> Result<Option<String>, HarnessError> {
@@ -677,15 +694,8 @@ fn run_train(
     let job = TrainJob {
         policy: t.policy.clone(),
         task: Some(t.task.clone()),
-        demos: out.join(
-            super::graph::CollectNode {
-                key: t.collect_key.clone(),
-                task: t.task.clone(),
-                n_demos: t.n_demos,
-            }
-            .rel_path(),
-        ),
-        max_demos: None,
+        demos: dataset.dataset_path(out),
+        max_demos: dataset.max_demos(),
         profile: t.profile.clone(),
         config: None,
         sets: t.sets.clone(),
