@@ -8,7 +8,7 @@
 //!   queue is empty (diffusion_policy's execution).
 //! - With temporal ensembling every slot predicts every step; the window's future part
 //!   (indices `n_obs_steps - 1 ..`, `horizon - n_obs_steps + 1` steps) goes into a
-//!   [`TemporalEnsembler`] and the executed action is the average of every prediction
+//!   [`TemporalEnsembler`](crate::dp::ensemble::TemporalEnsembler) and the executed action is the average of every prediction
 //!   made for the current step (at most `horizon - n_obs_steps + 1` of them), uniform by
 //!   default (`ensemble_m = 0`), else weighted `exp(-m * i)` with `i = 0` the oldest.
 //!
