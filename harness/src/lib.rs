@@ -12,6 +12,7 @@ pub use error::HarnessError;
 pub mod bench;
 pub mod collect;
 pub mod eval_cmd;
+pub mod machine;
 pub mod plot;
 pub mod progress;
 pub mod regress;

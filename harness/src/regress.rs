@@ -1213,32 +1213,7 @@ fn sha256_hex(text: &str) -> String {
     hex::encode(Sha256::digest(text.as_bytes()))
 }
 
-fn git(args: &[&str]) -> Option<String> {
-    let out = Command::new("git")
-        .args(args)
-        .stderr(Stdio::null())
-        .output()
-        .ok()?;
-    out.status
-        .success()
-        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
-}
-
-/// The working tree's commit, noting uncommitted changes to tracked files.
-pub fn git_commit() -> String {
-    match git(&["rev-parse", "HEAD"]) {
-        Some(sha) if !sha.is_empty() => {
-            let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
-            if dirty {
-                format!("{sha} (plus uncommitted changes)")
-            } else {
-                sha
-            }
-        }
-        _ => "unknown (not a git checkout)".into(),
-    }
-}
+pub use crate::machine::git_commit;
 
 /// Days since 1970-01-01 as a (year, month, day) civil date (proleptic Gregorian).
 pub fn civil_from_days(days: i64) -> (i64, u32, u32) {
@@ -1279,15 +1254,7 @@ fn machine(threads: usize) -> String {
         .or_else(|_| std::fs::read_to_string("/etc/hostname"))
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|_| "unknown host".into());
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split_once(':'))
-                .map(|(_, v)| v.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
+    let cpu = crate::machine::cpu_model().unwrap_or_else(|| "unknown CPU".into());
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(0);

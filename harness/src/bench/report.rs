@@ -5,9 +5,9 @@
 //! average before and after the run, and the command that regenerates it. The Markdown is a
 //! pure function of the report struct, so tests can check its rows without timing anything.
 
+use crate::machine::{command_output, cpu_model};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use serde::{Deserialize, Serialize};
 
@@ -41,14 +41,6 @@ pub struct MachineInfo {
     pub date: String,
 }
 
-fn command_line(prog: &str, args: &[&str]) -> Option<String> {
-    let out = Command::new(prog).args(args).output().ok()?;
-    out.status
-        .success()
-        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
-        .filter(|s| !s.is_empty())
-}
-
 /// The 1/5/15-minute load averages, or `unknown`.
 pub fn load_average() -> String {
     std::fs::read_to_string("/proc/loadavg")
@@ -60,25 +52,17 @@ pub fn load_average() -> String {
 impl MachineInfo {
     /// Describes this machine now (`load_end` is filled by [`MachineInfo::finish`]).
     pub fn probe(threads: usize) -> Self {
-        let cpu = std::fs::read_to_string("/proc/cpuinfo")
-            .ok()
-            .and_then(|s| {
-                s.lines()
-                    .find(|l| l.starts_with("model name"))
-                    .and_then(|l| l.split_once(':'))
-                    .map(|(_, v)| v.trim().to_string())
-            })
-            .unwrap_or_else(|| "unknown".into());
+        let cpu = cpu_model().unwrap_or_else(|| "unknown".into());
         MachineInfo {
             cpu,
             nproc: std::thread::available_parallelism().map_or(0, |n| n.get()),
-            rustc: command_line("rustc", &["-V"]).unwrap_or_else(|| "unknown".into()),
+            rustc: command_output("rustc", &["-V"]).unwrap_or_else(|| "unknown".into()),
             threads,
             load_start: load_average(),
             load_end: String::new(),
             mimalloc_purge_delay: std::env::var("MIMALLOC_PURGE_DELAY").ok(),
-            commit: command_line("git", &["describe", "--always", "--dirty"]),
-            date: command_line("date", &["-u", "+%Y-%m-%d %H:%M UTC"])
+            commit: command_output("git", &["describe", "--always", "--dirty"]),
+            date: command_output("date", &["-u", "+%Y-%m-%d %H:%M UTC"])
                 .unwrap_or_else(|| "unknown".into()),
         }
     }
