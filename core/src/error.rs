@@ -1,8 +1,8 @@
-//! Error types of the core crate: data/layout errors and environment errors.
+//! Error types of the core crate: layout / trajectory errors and environment errors.
 
 use thiserror::Error;
 
-/// Errors from core data handling: layouts, trajectory math, datasets.
+/// Errors from core data handling: layouts and trajectory math.
 #[derive(Debug, Error)]
 pub enum CoreError {
     /// An observation field name that the layout does not have.
@@ -25,23 +25,6 @@ pub enum CoreError {
     /// A trajectory too short or otherwise unusable for the requested operation.
     #[error("trajectory error: {0}")]
     Trajectory(String),
-    /// Dataset file problems (missing groups, wrong shapes, foreign files).
-    #[error("dataset `{path}`: {message}")]
-    Dataset { path: String, message: String },
-    /// Underlying HDF5 library error with the file it concerns.
-    #[error("HDF5 error on `{path}`: {source}")]
-    Hdf5 {
-        path: String,
-        #[source]
-        source: hdf5::Error,
-    },
-    /// Filesystem error with the path it concerns.
-    #[error("I/O error on `{path}`: {source}")]
-    Io {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
 }
 
 /// Errors an environment reports instead of panicking.

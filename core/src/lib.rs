@@ -3,11 +3,11 @@
 //! Nothing here knows about physics, machine learning or Python. It holds the boundary
 //! types (an 8-d absolute end-effector [`Action`], a flat [`Observation`] with a named
 //! [`ObsLayout`]), the [`Env`] / [`Expert`] traits environments implement, the episode
-//! records the harness stores, the trajectory math SegDiff is built on (keyposes,
-//! segmentation, resampling to a fixed length, RMSE) and the robomimic-layout HDF5 dataset.
+//! records the harness stores and the trajectory math SegDiff is built on (keyposes,
+//! segmentation, resampling to a fixed length, RMSE). It does no file I/O: datasets on disk
+//! (HDF5) are `segbench-data`'s, so this crate links no native library.
 
 pub mod action;
-pub mod dataset;
 pub mod env;
 pub mod error;
 pub mod obs;

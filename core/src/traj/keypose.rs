@@ -43,6 +43,7 @@ use serde::{Deserialize, Serialize};
 use crate::action::Action;
 use crate::error::CoreError;
 use crate::rotation::quat_geodesic_distance;
+use crate::traj::awe::{extract_waypoints_for_demo, AweConfig};
 
 /// Thresholds of the keypose rule (see the module docs for the rule itself).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -64,6 +65,61 @@ pub struct KeyposeConfig {
     /// Default true; without it the frames after the last detected keypose belong to no
     /// segment.
     pub include_last: bool,
+    /// Which rule picks the keyposes: `peract` (default, the rule above) or `awe` (AWE
+    /// waypoints, [`crate::traj::awe`], which need the observed end-effector poses; see
+    /// [`keyposes_for_demo`]). Not serialised when `peract`, so configs that never name it
+    /// keep their content hash.
+    #[serde(skip_serializing_if = "KeyposeMethod::is_peract")]
+    pub method: KeyposeMethod,
+    /// AWE's error budget and selection, used when `method = "awe"`. Not serialised when it
+    /// is the default (eps 0.005, dynamic programming).
+    #[serde(skip_serializing_if = "is_default_awe")]
+    pub awe: AweConfig,
+}
+
+/// Keypose selection rule of [`KeyposeConfig::method`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KeyposeMethod {
+    /// PerAct's heuristic: gripper toggles, velocity stops, the last frame.
+    #[default]
+    Peract,
+    /// AWE's waypoints: the fewest frames whose piecewise-linear reconstruction of the
+    /// observed path stays within `awe.eps`, plus every gripper change and the last frame.
+    Awe,
+}
+
+impl KeyposeMethod {
+    /// Accepted spellings, for error messages.
+    pub const ACCEPTED: &'static str = "peract, awe";
+
+    fn is_peract(&self) -> bool {
+        *self == KeyposeMethod::Peract
+    }
+}
+
+fn is_default_awe(c: &AweConfig) -> bool {
+    *c == AweConfig::default()
+}
+
+/// The keyposes of demo `demo` by `cfg.method`: PerAct's rule on the actions, or AWE's
+/// waypoints on the actions and the observed end-effector poses (`eef_pos`, `eef_quat`,
+/// one per frame; unused by PerAct). Frame 0 is never returned (it is `k_0`); the last
+/// frame always is when `include_last` (AWE always includes it).
+pub fn keyposes_for_demo(
+    demo: usize,
+    actions: &[Action],
+    eef_pos: &[[f32; 3]],
+    eef_quat: &[[f32; 4]],
+    cfg: &KeyposeConfig,
+) -> Result<Vec<usize>, CoreError> {
+    match cfg.method {
+        KeyposeMethod::Peract => extract_keyposes(actions, cfg),
+        KeyposeMethod::Awe => {
+            let w = extract_waypoints_for_demo(demo, actions, eef_pos, eef_quat, &cfg.awe)?;
+            Ok(w.into_iter().filter(|&k| k > 0).collect())
+        }
+    }
 }
 
 impl Default for KeyposeConfig {
@@ -74,6 +130,8 @@ impl Default for KeyposeConfig {
             gripper_threshold: 0.5,
             cooldown: 4,
             include_last: true,
+            method: KeyposeMethod::Peract,
+            awe: AweConfig::default(),
         }
     }
 }
@@ -107,6 +165,9 @@ impl KeyposeConfig {
                 value: "0".into(),
                 accepted: "an integer >= 1 (1 disables it)".into(),
             });
+        }
+        if self.method == KeyposeMethod::Awe {
+            self.awe.validate()?;
         }
         Ok(())
     }
@@ -407,5 +468,59 @@ mod tests {
         let cfg: KeyposeConfig = serde_json::from_str(r#"{"cooldown": 2}"#).unwrap();
         assert_eq!(cfg.cooldown, 2);
         assert_eq!(cfg.gripper_threshold, 0.5);
+    }
+
+    #[test]
+    fn awe_method_round_trips_and_peract_serialises_as_before() {
+        let c = KeyposeConfig::default();
+        let j = serde_json::to_value(c).unwrap();
+        assert!(j.get("method").is_none() && j.get("awe").is_none(), "{j}");
+        let awe: KeyposeConfig =
+            serde_json::from_value(serde_json::json!({"method": "awe", "awe": {"eps": 0.01}}))
+                .unwrap();
+        assert_eq!(awe.method, KeyposeMethod::Awe);
+        assert_eq!(awe.awe.eps, 0.01);
+        let bad: KeyposeConfig =
+            serde_json::from_value(serde_json::json!({"method": "awe", "awe": {"eps": -1.0}}))
+                .unwrap();
+        assert!(bad.validate().unwrap_err().to_string().contains("-1"));
+        assert!(
+            serde_json::from_value::<KeyposeConfig>(serde_json::json!({"method": "x"})).is_err()
+        );
+    }
+
+    #[test]
+    fn awe_keyposes_of_a_demo_end_at_the_last_frame_and_skip_frame_zero() {
+        // Straight line along x then a turn along y, gripper closing at the end.
+        let mut actions = Vec::new();
+        let mut pos = Vec::new();
+        for t in 0..20 {
+            let p = if t < 10 {
+                [0.01 * t as f32, 0.0, 0.1]
+            } else {
+                [0.09, 0.01 * (t - 9) as f32, 0.1]
+            };
+            actions.push(Action::new(
+                p,
+                [0.0, 0.0, 0.0, 1.0],
+                if t >= 18 { 1.0 } else { 0.0 },
+            ));
+            pos.push(p);
+        }
+        let quat = vec![[0.0, 0.0, 0.0, 1.0]; 20];
+        let cfg = KeyposeConfig {
+            method: KeyposeMethod::Awe,
+            ..Default::default()
+        };
+        let k = keyposes_for_demo(0, &actions, &pos, &quat, &cfg).unwrap();
+        assert_eq!(*k.last().unwrap(), 19);
+        assert!(k.contains(&17), "frame before the gripper change: {k:?}");
+        assert!(k.contains(&9), "the corner: {k:?}");
+        assert!(!k.contains(&0));
+        let p = keyposes_for_demo(0, &actions, &[], &[], &KeyposeConfig::default()).unwrap();
+        assert_eq!(
+            p,
+            extract_keyposes(&actions, &KeyposeConfig::default()).unwrap()
+        );
     }
 }
