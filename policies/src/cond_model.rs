@@ -20,7 +20,7 @@ use crate::diffusion::ddim::Ddim;
 use crate::diffusion::schedule::DiffusionConfig;
 use crate::diffusion::train::{DiffusionTrainer, TrainConfig};
 use crate::nets::{NetConfig, NetShape, NoiseModel, NoiseNet};
-use crate::segdiff::samples::SampleSet;
+use crate::samples::SampleSet;
 
 /// Stream id of the data-order RNG (distinct from the engine's training stream).
 const DATA_STREAM: u64 = 0x6461_7461;
@@ -45,61 +45,27 @@ pub struct CondModelSpec {
     pub seed: u64,
 }
 
-/// How observations and actions are normalised to `[-1, 1]`.
-///
-/// Min-max normalisation divides by the demonstrated range, so a dimension that barely
-/// varies in the demos (the orientation of a top-down expert, an unused gripper) gets a
-/// huge scale: at run time a millimetre of deviation becomes an out-of-distribution input
-/// of hundreds, and for actions the network's small errors on such a dimension are passed
-/// through unscaled by diffusion_policy's "constant dimension" rule. A floor on the range
-/// (the range is widened symmetrically around its midpoint) bounds both effects.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct NormConfig {
-    /// Minimum range of an observation dimension (its own units). Default 0.1.
-    pub obs_range_floor: f32,
-    /// Minimum range of an encoded action dimension (metres / rot6d units / gripper).
-    /// Default 0.02.
-    pub action_range_floor: f32,
-}
-
-impl Default for NormConfig {
-    fn default() -> Self {
-        NormConfig {
-            obs_range_floor: 0.1,
-            action_range_floor: 0.02,
-        }
+impl CondModelSpec {
+    /// What the PyTorch reference (`scripts/torch_reference.py`) needs to rebuild this
+    /// diffusion model and its training: network, data shape, noise schedule, optimiser and
+    /// EMA. SegDiff and DP share it (they share the conditional model).
+    pub fn torch_spec(&self, train: &TrainConfig) -> Result<serde_json::Value> {
+        let j = |v: serde_json::Result<serde_json::Value>| {
+            v.map_err(|e| EngineError::invalid("torch spec", e, "serialisable config"))
+        };
+        Ok(serde_json::json!({
+            "net": j(serde_json::to_value(&self.net))?,
+            "shape": j(serde_json::to_value(&self.shape))?,
+            "diffusion": j(serde_json::to_value(&self.diffusion))?,
+            "optim": j(serde_json::to_value(&train.optim))?,
+            "use_ema": train.use_ema,
+            "ema": j(serde_json::to_value(&train.ema))?,
+        }))
     }
 }
 
-/// Fits a min-max normalizer on rows of `dim` values with a floor on each range.
-pub fn fit_normalizer(data: &[f32], dim: usize, floor: f32) -> Result<MinMaxNormalizer> {
-    let fitted = MinMaxNormalizer::fit(data, dim)?;
-    let mut lo = fitted.input_min.clone();
-    let mut hi = fitted.input_max.clone();
-    for d in 0..dim {
-        let range = hi[d] - lo[d];
-        if range < floor {
-            let mid = 0.5 * (hi[d] + lo[d]);
-            lo[d] = mid - 0.5 * floor;
-            hi[d] = mid + 0.5 * floor;
-        }
-    }
-    MinMaxNormalizer::from_min_max(lo, hi)
-}
-
-/// Progress of a training run (for bars and learning curves).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TrainProgress {
-    /// Steps done.
-    pub step: u64,
-    /// Total steps.
-    pub total: u64,
-    /// Loss of the last step.
-    pub loss: f32,
-    /// Mean loss since the previous report.
-    pub mean_loss: f32,
-}
+pub use crate::api::TrainProgress;
+pub use crate::common::normalizer::{fit_normalizer, NormConfig};
 
 /// A trained conditional diffusion model.
 pub struct CondModel {

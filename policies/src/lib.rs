@@ -1,4 +1,5 @@
-//! segbench-policies: diffusion engine, SegDiff, Diffusion Policy and ACT-style chunking.
+//! segbench-policies: diffusion engine, the policy plug-in contract ([`api`], [`samples`],
+//! [`registry`]), SegDiff, Diffusion Policy, ACT-style chunking and plain behaviour cloning.
 //!
 //! The diffusion engine is generic over "a batch of action trajectories `(B, T, D)`
 //! conditioned on a flat condition vector `(B, C)`":
@@ -24,8 +25,12 @@ pub mod nets;
 pub use common::error::{EngineError, Result};
 pub use common::{device_from_name, set_compute_threads};
 pub mod act;
+pub mod api;
+pub mod bc;
+pub mod coa;
 pub mod codec;
 pub mod cond_model;
 pub mod dp;
 pub mod registry;
+pub mod samples;
 pub mod segdiff;

@@ -10,8 +10,9 @@ use std::sync::OnceLock;
 
 use candle_core::Device;
 use segbench_core::{Action, ObsHistory, ObsLayout, Observation, Policy};
-use segbench_policies::registry::{self, TrainRequest, POLICIES};
-use segbench_policies::segdiff::TrainEpisode;
+use segbench_policies::api::TrainRequest;
+use segbench_policies::registry::{self, POLICIES};
+use segbench_policies::samples::TrainEpisode;
 
 /// Observation layout of the synthetic task: proprioception plus a target position.
 fn layout() -> ObsLayout {
@@ -54,6 +55,9 @@ fn episode(i: usize) -> TrainEpisode {
     TrainEpisode { obs: o, actions: a }
 }
 
+/// Extra `(policy, profile)` cases of the conformance checks.
+const EXTRA_PROFILES: &[(&str, &str)] = &[("dp", "quick_awe")];
+
 struct Trained {
     _dir: tempfile::TempDir,
     weights: Vec<(&'static str, PathBuf)>,
@@ -72,15 +76,25 @@ fn trained() -> &'static Trained {
             ("batch_size".to_string(), "8".to_string()),
         ];
         let mut weights = Vec::new();
-        for p in POLICIES {
-            let out = dir.path().join(p.name).join("model.safetensors");
+        // Every registered policy at its `quick` profile, plus the profiles that change how
+        // a policy trains (DP+AWE relabels the demos with AWE waypoints).
+        let cases = POLICIES.iter().map(|p| (p, "quick")).chain(
+            EXTRA_PROFILES
+                .iter()
+                .map(|&(name, profile)| (registry::lookup(name).expect("registered"), profile)),
+        );
+        for (p, profile) in cases {
+            let out = dir
+                .path()
+                .join(format!("{}-{profile}", p.name))
+                .join("model.safetensors");
             std::fs::create_dir_all(out.parent().unwrap()).unwrap();
             let req = TrainRequest {
                 episodes: &episodes,
                 task: "synthetic-v0",
                 obs_layout: &layout,
                 dataset_hash: "0000",
-                profile: "quick",
+                profile,
                 config_toml: None,
                 sets: &sets,
                 seed: 5,
@@ -88,7 +102,7 @@ fn trained() -> &'static Trained {
                 device: &Device::Cpu,
             };
             let res = (p.train)(&req, &mut |_| {})
-                .unwrap_or_else(|e| panic!("training `{}` failed: {e}", p.name));
+                .unwrap_or_else(|e| panic!("training `{}` ({profile}) failed: {e}", p.name));
             assert_eq!(res.weights, out);
             assert!(
                 out.exists() && out.with_extension("json").exists(),
@@ -180,7 +194,7 @@ fn bits(actions: &[Action]) -> Vec<u32> {
 #[test]
 fn every_policy_trains_saves_loads_and_acts_deterministically() {
     let t = trained();
-    assert_eq!(t.weights.len(), POLICIES.len());
+    assert_eq!(t.weights.len(), POLICIES.len() + EXTRA_PROFILES.len());
     for (name, w) in &t.weights {
         assert_eq!(registry::checkpoint_policy_name(w).unwrap(), *name);
         let mut a = load(w, &[]);

@@ -10,10 +10,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::api::{InferenceOverrides, RegistryConfig};
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::{LrScheduleKind, OptimConfig};
 use crate::cond_model::NormConfig;
-use crate::dp::config::parse_bool;
 
 /// Sizes of the CVAE transformer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -94,9 +94,11 @@ pub struct ActInference {
     /// Re-plan every step and blend every prediction for the current step with
     /// `w_i = exp(-m * i)`, `i = 0` the oldest (ACT's `temporal_agg`). When false, execute
     /// `n_action_steps` actions of each chunk, then re-plan. Default true.
+    #[serde(alias = "te")]
     pub temporal_ensembling: bool,
     /// m of the ensembling weights. Default 0.01 (ACT); 0 is uniform, negative favours the
     /// newest prediction. Any finite number.
+    #[serde(alias = "m")]
     pub ensemble_m: f64,
     /// Actions executed per chunk without temporal ensembling, `1 ..= chunk_size`.
     /// Default: the chunk size (ACT's `query_frequency` without `temporal_agg`).
@@ -114,9 +116,6 @@ impl Default for ActInference {
 }
 
 impl ActInference {
-    /// Accepted override keys, for error messages.
-    pub const KEYS: &'static str = "temporal_ensembling (te), ensemble_m (m), n_action_steps";
-
     /// Checks ranges against the chunk size.
     pub fn validate(&self, chunk_size: usize) -> Result<()> {
         if !self.ensemble_m.is_finite() {
@@ -132,36 +131,6 @@ impl ActInference {
                 self.n_action_steps,
                 format!("1 ..= {chunk_size} (chunk_size)"),
             ));
-        }
-        Ok(())
-    }
-
-    /// Applies one `key=value` override.
-    pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        match key {
-            "temporal_ensembling" | "te" => {
-                self.temporal_ensembling = parse_bool(value)
-                    .ok_or_else(|| EngineError::invalid(key, value, "true, false, 1, 0"))?
-            }
-            "ensemble_m" | "m" => {
-                self.ensemble_m = value
-                    .trim()
-                    .parse::<f64>()
-                    .map_err(|_| EngineError::invalid(key, value, "a finite number"))?
-            }
-            "n_action_steps" => {
-                self.n_action_steps = value
-                    .trim()
-                    .parse::<usize>()
-                    .map_err(|_| EngineError::invalid(key, value, "a positive integer"))?
-            }
-            other => {
-                return Err(EngineError::invalid(
-                    "ACT inference override",
-                    other,
-                    Self::KEYS,
-                ))
-            }
         }
         Ok(())
     }
@@ -284,6 +253,34 @@ impl ActConfig {
     }
 }
 
+impl RegistryConfig for ActConfig {
+    fn named_profile(name: &str) -> Result<Self> {
+        ActConfig::profile(name)
+    }
+    fn set_seed(&mut self, seed: u64) {
+        self.seed = seed;
+    }
+    fn check(&self) -> Result<()> {
+        ActConfig::validate(self)
+    }
+    fn batch_size(&self) -> usize {
+        self.batch_size
+    }
+}
+
+impl InferenceOverrides for ActInference {
+    fn check(&self) -> Result<()> {
+        if !self.ensemble_m.is_finite() {
+            return Err(EngineError::invalid(
+                "ensemble_m",
+                self.ensemble_m,
+                "a finite number",
+            ));
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -306,11 +303,16 @@ mod tests {
             err.contains("n_action_steps") && err.contains("1 ..= 10"),
             "{err}"
         );
-        let mut i = ActInference::default();
-        i.set("te", "false").unwrap();
-        i.set("m", "0.1").unwrap();
+        let sets: Vec<(String, String)> = [("te", "false"), ("m", "0.1")]
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        let mut i = crate::api::with_overrides(&ActInference::default(), &sets).unwrap();
         assert!(!i.temporal_ensembling && i.ensemble_m == 0.1);
-        let err = i.set("sampling_steps", "3").unwrap_err().to_string();
+        let bad = vec![("sampling_steps".to_string(), "3".to_string())];
+        let err = crate::api::with_overrides(&i, &bad)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("ensemble_m"), "{err}");
         i.ensemble_m = f64::NAN;
         assert!(i.validate(10).is_err());

@@ -16,10 +16,10 @@ use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
 use crate::act::config::ActInference;
 use crate::act::{ActModel, POLICY_NAME};
 use crate::codec::ENC_DIM;
+use crate::common::chunk_exec::ChunkExecutor;
+use crate::common::ensemble::EnsembleWeights;
 use crate::common::error::{EngineError, Result};
 use crate::common::slots::{SlotState, Slots};
-use crate::dp::chunk_exec::ChunkExecutor;
-use crate::dp::ensemble::EnsembleWeights;
 
 #[derive(Debug)]
 struct Slot {
@@ -165,7 +165,7 @@ mod tests {
     use super::*;
     use crate::act::{train_act, ActConfig};
     use crate::codec::{decode, decode_all};
-    use crate::dp::testutil;
+    use crate::samples::testutil;
     use candle_core::Device;
     use segbench_core::Observation;
 

@@ -184,6 +184,28 @@ pub fn read_checkpoint_meta<M: DeserializeOwned>(weights: &Path) -> Result<Check
     Ok(sidecar)
 }
 
+/// The sidecar metadata of a checkpoint of `policy`, typed: the sidecar is read once, its
+/// `policy` field must be `policy` (another policy's checkpoint is an error naming both),
+/// and the rest must match this version's metadata type `M` (an error naming the field).
+pub fn load_sidecar<M: DeserializeOwned>(weights: &Path, policy: &str) -> Result<M> {
+    let side: CheckpointSidecar<serde_json::Value> = read_checkpoint_meta(weights)?;
+    let found = side
+        .meta
+        .get("policy")
+        .and_then(|p| p.as_str())
+        .unwrap_or("<none>");
+    if found != policy {
+        return Err(EngineError::Checkpoint {
+            path: weights.to_path_buf(),
+            message: format!("checkpoint is for policy `{found}`, not `{policy}`"),
+        });
+    }
+    serde_json::from_value(side.meta).map_err(|e| EngineError::Checkpoint {
+        path: weights.to_path_buf(),
+        message: format!("sidecar metadata does not match this version's `{policy}` config: {e}"),
+    })
+}
+
 /// Loads `weights` into `params` after checking it against its sidecar (hash) and against
 /// the model (every name present, no extra tensor, f32, same shape). Nothing is written
 /// into `params` unless every check passes.

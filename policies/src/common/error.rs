@@ -75,6 +75,10 @@ pub enum EngineError {
     /// Compute-thread configuration problems.
     #[error("compute threads: {0}")]
     Threads(String),
+    /// Demonstration data the trajectory code rejected (keyposes, AWE waypoints, ...); the
+    /// message names the demo and field.
+    #[error(transparent)]
+    Data(#[from] segbench_core::CoreError),
 }
 
 impl EngineError {

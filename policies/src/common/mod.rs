@@ -1,12 +1,15 @@
 //! Shared machinery of the diffusion engine and the policies built on it: the error type,
 //! device and compute-thread selection, parameter storage with seeded initialisation,
 //! seeded random tensors, the min-max normalizer, EMA of weights, the optimizer with its
-//! learning-rate schedule and gradient clipping, checkpoint I/O, and the per-environment slots
-//! of a batched policy.
+//! learning-rate schedule and gradient clipping, checkpoint I/O (typed sidecar loading included),
+//! and the execution pieces batched policies share: per-environment slots, the temporal
+//! ensembler and the chunk executor.
 
 pub mod checkpoint;
+pub mod chunk_exec;
 pub mod device;
 pub mod ema;
+pub mod ensemble;
 pub mod error;
 pub mod normalizer;
 pub mod optim;
@@ -15,11 +18,13 @@ pub mod random;
 pub mod slots;
 
 pub use checkpoint::{
-    load_checkpoint, load_weights, read_checkpoint_meta, save_checkpoint, sidecar_path,
-    CheckpointSidecar, CHECKPOINT_FORMAT,
+    load_checkpoint, load_sidecar, load_weights, read_checkpoint_meta, save_checkpoint,
+    sidecar_path, CheckpointSidecar, CHECKPOINT_FORMAT,
 };
+pub use chunk_exec::ChunkExecutor;
 pub use device::{compute_threads, device_from_name, set_compute_threads};
 pub use ema::{Ema, EmaConfig};
+pub use ensemble::{EnsembleWeights, TemporalEnsembler};
 pub use error::{EngineError, Result};
 pub use normalizer::MinMaxNormalizer;
 pub use optim::{clip_grad_norm, LrSchedule, LrScheduleKind, OptimConfig, Optimizer, StepStats};

@@ -205,6 +205,49 @@ impl MinMaxNormalizer {
     }
 }
 
+/// How observations and actions are normalised to `[-1, 1]`.
+///
+/// Min-max normalisation divides by the demonstrated range, so a dimension that barely
+/// varies in the demos (the orientation of a top-down expert, an unused gripper) gets a
+/// huge scale: at run time a millimetre of deviation becomes an out-of-distribution input
+/// of hundreds, and for actions the network's small errors on such a dimension are passed
+/// through unscaled by diffusion_policy's "constant dimension" rule. A floor on the range
+/// (the range is widened symmetrically around its midpoint) bounds both effects.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NormConfig {
+    /// Minimum range of an observation dimension (its own units). Default 0.1.
+    pub obs_range_floor: f32,
+    /// Minimum range of an encoded action dimension (metres / rot6d units / gripper).
+    /// Default 0.02.
+    pub action_range_floor: f32,
+}
+
+impl Default for NormConfig {
+    fn default() -> Self {
+        NormConfig {
+            obs_range_floor: 0.1,
+            action_range_floor: 0.02,
+        }
+    }
+}
+
+/// Fits a min-max normalizer on rows of `dim` values with a floor on each range.
+pub fn fit_normalizer(data: &[f32], dim: usize, floor: f32) -> Result<MinMaxNormalizer> {
+    let fitted = MinMaxNormalizer::fit(data, dim)?;
+    let mut lo = fitted.input_min.clone();
+    let mut hi = fitted.input_max.clone();
+    for d in 0..dim {
+        let range = hi[d] - lo[d];
+        if range < floor {
+            let mid = 0.5 * (hi[d] + lo[d]);
+            lo[d] = mid - 0.5 * floor;
+            hi[d] = mid + 0.5 * floor;
+        }
+    }
+    MinMaxNormalizer::from_min_max(lo, hi)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -14,6 +14,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use segbench_core::traj::AweConfig;
+
+use crate::api::{InferenceOverrides, RegistryConfig};
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::OptimConfig;
 use crate::cond_model::NormConfig;
@@ -29,16 +32,19 @@ pub struct DpInference {
     /// (the paper's "vanilla temporal ensembling", DP w/ TE), with the weights of
     /// `ensemble_m`. When false, execute `n_action_steps` actions of each prediction, then
     /// re-plan (DP w/o TE). Default false (the `paper` profile sets true).
+    #[serde(alias = "te")]
     pub temporal_ensembling: bool,
     /// Ensembling weights `w_i = exp(-m * i)`, `i = 0` the oldest prediction for the step:
     /// 0 (default) is the uniform average, m > 0 favours older predictions (ACT uses
     /// 0.01), m < 0 favours newer ones. Any finite number.
+    #[serde(alias = "m")]
     pub ensemble_m: f64,
     /// Ta: actions executed per prediction without temporal ensembling, taken from window
     /// index `n_obs_steps - 1` on (the current step). `1 ..= horizon - n_obs_steps + 1`.
     /// Ignored with temporal ensembling (which re-plans every step). Default 8.
     pub n_action_steps: usize,
     /// DDIM sampling steps SS (`1 ..= K`). Default 50.
+    #[serde(alias = "ss")]
     pub sampling_steps: usize,
 }
 
@@ -54,10 +60,6 @@ impl Default for DpInference {
 }
 
 impl DpInference {
-    /// Accepted override keys, for error messages.
-    pub const KEYS: &'static str =
-        "temporal_ensembling (te), ensemble_m (m), n_action_steps, sampling_steps (ss)";
-
     /// Checks ranges against the model's window and diffusion steps, naming the bad value.
     pub fn validate(&self, horizon: usize, n_obs_steps: usize, train_steps: usize) -> Result<()> {
         let max_exec = (horizon + 1).saturating_sub(n_obs_steps);
@@ -83,46 +85,6 @@ impl DpInference {
             ));
         }
         Ok(())
-    }
-
-    /// Applies one `key=value` override (CLI `--set`, sweep axes).
-    pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        let int = |v: &str| -> Result<usize> {
-            v.trim()
-                .parse::<usize>()
-                .map_err(|_| EngineError::invalid(key, v, "a non-negative integer"))
-        };
-        match key {
-            "temporal_ensembling" | "te" => {
-                self.temporal_ensembling = parse_bool(value)
-                    .ok_or_else(|| EngineError::invalid(key, value, "true, false, 1, 0"))?
-            }
-            "ensemble_m" | "m" => {
-                self.ensemble_m = value
-                    .trim()
-                    .parse::<f64>()
-                    .map_err(|_| EngineError::invalid(key, value, "a finite number"))?
-            }
-            "n_action_steps" => self.n_action_steps = int(value)?,
-            "sampling_steps" | "ss" => self.sampling_steps = int(value)?,
-            other => {
-                return Err(EngineError::invalid(
-                    "DP inference override",
-                    other,
-                    Self::KEYS,
-                ))
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Parses `true` / `false` / `1` / `0` (case-insensitive).
-pub fn parse_bool(s: &str) -> Option<bool> {
-    match s.trim().to_ascii_lowercase().as_str() {
-        "true" | "1" | "yes" | "on" => Some(true),
-        "false" | "0" | "no" | "off" => Some(false),
-        _ => None,
     }
 }
 
@@ -151,6 +113,13 @@ pub struct DpConfig {
     /// Train for this many passes over the samples instead (`epochs * ceil(n / batch)`
     /// steps), as the paper's RoboMimic column counts. Default none.
     pub epochs: Option<u64>,
+    /// DP+AWE (Shi et al. 2023): when set, each demo's actions are relabelled before
+    /// training with the absolute action of the next AWE waypoint after each step
+    /// ([`segbench_core::traj::relabel_to_waypoints`]); the sampler, network and executor
+    /// are DP's, unchanged. `None` (default): plain DP. Not serialised when `None`, so DP
+    /// configs keep their content hash. The `*_awe` profiles set it (eps 0.005, DP selection).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub awe: Option<AweConfig>,
     /// Default inference settings stored with the checkpoint.
     pub inference: DpInference,
 }
@@ -186,6 +155,7 @@ impl DpConfig {
             batch_size: 128,
             train_steps: 100_000,
             epochs: None,
+            awe: None,
             inference: DpInference {
                 temporal_ensembling: true,
                 ensemble_m: 0.0,
@@ -245,7 +215,16 @@ impl DpConfig {
     }
 
     /// Profile names, for error messages.
-    pub const PROFILES: &'static str = "quick, paper, paper_robomimic";
+    pub const PROFILES: &'static str =
+        "quick, paper, paper_robomimic, quick_awe, paper_robomimic_awe";
+
+    /// `base` as DP+AWE with the authors' RoboMimic budget (eps 0.005, DP selection).
+    pub fn with_awe(base: Self) -> Self {
+        DpConfig {
+            awe: Some(AweConfig::default()),
+            ..base
+        }
+    }
 
     /// A named profile.
     pub fn profile(name: &str) -> Result<Self> {
@@ -253,6 +232,8 @@ impl DpConfig {
             "quick" => Ok(Self::quick()),
             "paper" => Ok(Self::paper()),
             "paper_robomimic" => Ok(Self::paper_robomimic()),
+            "quick_awe" => Ok(Self::with_awe(Self::quick())),
+            "paper_robomimic_awe" => Ok(Self::with_awe(Self::paper_robomimic())),
             other => Err(EngineError::invalid("profile", other, Self::PROFILES)),
         }
     }
@@ -270,6 +251,9 @@ impl DpConfig {
 
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
+        if let Some(awe) = &self.awe {
+            awe.validate()?;
+        }
         if self.n_obs_steps == 0 {
             return Err(EngineError::invalid("n_obs_steps", 0, "1 or more"));
         }
@@ -297,6 +281,34 @@ impl DpConfig {
             self.n_obs_steps,
             self.diffusion.num_train_timesteps,
         )
+    }
+}
+
+impl RegistryConfig for DpConfig {
+    fn named_profile(name: &str) -> Result<Self> {
+        DpConfig::profile(name)
+    }
+    fn set_seed(&mut self, seed: u64) {
+        self.train.seed = seed;
+    }
+    fn check(&self) -> Result<()> {
+        DpConfig::validate(self)
+    }
+    fn batch_size(&self) -> usize {
+        self.batch_size
+    }
+}
+
+impl InferenceOverrides for DpInference {
+    fn check(&self) -> Result<()> {
+        if !self.ensemble_m.is_finite() {
+            return Err(EngineError::invalid(
+                "ensemble_m",
+                self.ensemble_m,
+                "a finite number",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -336,18 +348,26 @@ mod tests {
         let mut c = DpConfig::paper_robomimic();
         c.inference.n_action_steps = 10;
         assert!(c.validate().unwrap_err().to_string().contains("1 ..= 9"));
-        let mut i = DpInference::default();
-        i.set("te", "true").unwrap();
-        i.set("n_action_steps", "3").unwrap();
-        i.set("ss", "5").unwrap();
+        let ov = |pairs: &[(&str, &str)]| {
+            let sets: Vec<(String, String)> = pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect();
+            crate::api::with_overrides(&DpInference::default(), &sets)
+        };
+        let i = ov(&[("te", "true"), ("n_action_steps", "3"), ("ss", "5")]).unwrap();
         assert!(i.temporal_ensembling);
         assert_eq!((i.n_action_steps, i.sampling_steps), (3, 5));
-        let err = i.set("eta", "0.5").unwrap_err().to_string();
+        // The full name after an alias (and vice versa) sets the same field.
+        let i = ov(&[("ss", "5"), ("sampling_steps", "7")]).unwrap();
+        assert_eq!(i.sampling_steps, 7);
+        let err = ov(&[("eta", "0.5")]).unwrap_err().to_string();
         assert!(
             err.contains("eta") && err.contains("temporal_ensembling"),
             "{err}"
         );
-        assert!(i.set("te", "maybe").is_err());
-        assert!(i.set("n_action_steps", "-1").is_err());
+        assert!(ov(&[("te", "maybe")]).is_err());
+        let err = ov(&[("n_action_steps", "-1")]).unwrap_err().to_string();
+        assert!(err.contains("n_action_steps=-1"), "{err}");
     }
 }

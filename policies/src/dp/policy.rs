@@ -8,7 +8,7 @@
 //!   queue is empty (diffusion_policy's execution).
 //! - With temporal ensembling every slot predicts every step; the window's future part
 //!   (indices `n_obs_steps - 1 ..`, `horizon - n_obs_steps + 1` steps) goes into a
-//!   [`TemporalEnsembler`](crate::dp::ensemble::TemporalEnsembler) and the executed action is the average of every prediction
+//!   [`TemporalEnsembler`](crate::common::ensemble::TemporalEnsembler) and the executed action is the average of every prediction
 //!   made for the current step (at most `horizon - n_obs_steps + 1` of them), uniform by
 //!   default (`ensemble_m = 0`), else weighted `exp(-m * i)` with `i = 0` the oldest.
 //!
@@ -24,12 +24,12 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
 
 use crate::codec::ENC_DIM;
-use crate::common::error::{EngineError, Result};
+use crate::common::chunk_exec::{history_rows, ChunkExecutor};
+use crate::common::ensemble::EnsembleWeights;
+use crate::common::error::Result;
 use crate::common::random::randn;
 use crate::common::slots::{SlotState, Slots};
-use crate::dp::chunk_exec::ChunkExecutor;
 use crate::dp::config::DpInference;
-use crate::dp::ensemble::EnsembleWeights;
 use crate::dp::{DpModel, POLICY_NAME};
 
 #[derive(Debug)]
@@ -100,15 +100,7 @@ impl DpPolicy {
         let mut cond_rows = Vec::new();
         for (i, hist) in obs.iter().enumerate() {
             if self.slots[i].exec.needs_prediction(te) {
-                let frames = hist.last_n(to).map_err(|e| {
-                    EngineError::invalid("observation history", e, "at least one frame")
-                })?;
-                for f in frames {
-                    if f.state.len() != obs_dim {
-                        return Err(EngineError::shape("observation", obs_dim, f.state.len()));
-                    }
-                    cond_rows.extend_from_slice(&f.state);
-                }
+                history_rows(hist, to, obs_dim, &mut cond_rows)?;
                 predict.push(i);
             }
         }
@@ -199,8 +191,8 @@ impl Policy for DpPolicy {
 mod tests {
     use super::*;
     use crate::codec::{decode, decode_all};
-    use crate::dp::testutil;
     use crate::dp::{train_dp, DpConfig};
+    use crate::samples::testutil;
     use candle_core::Device;
     use segbench_core::Observation;
 
@@ -218,7 +210,7 @@ mod tests {
         .unwrap()
     }
 
-    fn hist(eps: &[crate::segdiff::samples::TrainEpisode], t: usize) -> ObsHistory {
+    fn hist(eps: &[crate::samples::TrainEpisode], t: usize) -> ObsHistory {
         ObsHistory {
             frames: eps[1].obs[..=t]
                 .iter()

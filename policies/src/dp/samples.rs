@@ -12,7 +12,7 @@
 use segbench_core::CoreError;
 
 use crate::codec::{encode_all, ENC_DIM};
-use crate::segdiff::samples::{check_episode, obs_history, SampleSet, TrainEpisode};
+use crate::samples::{action_window, check_episodes, obs_history, SampleSet, TrainEpisode};
 
 /// Builds DP's training samples: one per frame, `horizon` encoded actions each.
 pub fn build_dp_samples(
@@ -30,15 +30,8 @@ pub fn build_dp_samples(
         n_obs_steps,
         ..Default::default()
     };
-    let mut obs_dim = None;
+    let obs_dim = check_episodes(episodes)?;
     for (i, ep) in episodes.iter().enumerate() {
-        let d = check_episode(i, ep)?;
-        if *obs_dim.get_or_insert(d) != d {
-            return Err(CoreError::Trajectory(format!(
-                "episode {i}: observation width {d} differs from episode 0's {}",
-                obs_dim.unwrap_or(0)
-            )));
-        }
         let n = ep.actions.len();
         for t in 0..n {
             set.target.extend(encode_all(&action_window(
@@ -62,37 +55,10 @@ pub fn build_dp_samples(
     Ok(set)
 }
 
-/// The window of `horizon` actions starting at `t - n_obs_steps + 1`, indices clamped to
-/// `0 ..= len - 1` (padding by repetition). `actions` must be non-empty.
-pub fn action_window<T: Copy>(
-    actions: &[T],
-    t: usize,
-    n_obs_steps: usize,
-    horizon: usize,
-) -> Vec<T> {
-    let last = actions.len() as isize - 1;
-    let start = t as isize - n_obs_steps as isize + 1;
-    (0..horizon as isize)
-        .map(|j| actions[(start + j).clamp(0, last) as usize])
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use segbench_core::Action;
-
-    #[test]
-    fn window_follows_diffusion_policy_padding() {
-        let a: Vec<usize> = (0..5).collect();
-        // To 2, T 4: window starts one step back, padded with a_0 at the start ...
-        assert_eq!(action_window(&a, 0, 2, 4), vec![0, 0, 1, 2]);
-        assert_eq!(action_window(&a, 2, 2, 4), vec![1, 2, 3, 4]);
-        // ... and with a_4 past the end.
-        assert_eq!(action_window(&a, 4, 2, 4), vec![3, 4, 4, 4]);
-        // To 1: the window starts at the current step.
-        assert_eq!(action_window(&a, 3, 1, 3), vec![3, 4, 4]);
-    }
 
     #[test]
     fn one_sample_per_frame_with_padded_history() {

@@ -23,6 +23,16 @@ use crate::nets::fused;
 /// Additive mask value for disallowed attention pairs (finite, so no inf - inf anywhere).
 pub const MASK_VALUE: f32 = -1e9;
 
+/// Additive causal mask `(n, n)` for [`Attention::forward`]: query `i` may attend to keys
+/// `j <= i` (0), later keys get [`MASK_VALUE`]. Autoregressive decoders (CoA's action
+/// chain) need it so that teacher-forced training sees no future step.
+pub fn causal_mask(n: usize, device: &candle_core::Device) -> Result<Tensor> {
+    let v: Vec<f32> = (0..n * n)
+        .map(|k| if k % n <= k / n { 0.0 } else { MASK_VALUE })
+        .collect();
+    Ok(Tensor::from_vec(v, (n, n), device)?)
+}
+
 /// Forward-pass context: evaluation, or training with a seeded dropout stream.
 pub enum Ctx<'a> {
     /// Inference: no dropout.
@@ -392,6 +402,43 @@ mod tests {
         assert!((m[1] - 0.865_098_4).abs() < 1e-5);
         assert_eq!(m[2], 100.0);
         assert!(m[3].abs() < 1e-6);
+    }
+
+    #[test]
+    fn causal_mask_hides_the_future() {
+        let dev = Device::Cpu;
+        let m = causal_mask(3, &dev).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(m[0], [0.0, MASK_VALUE, MASK_VALUE]);
+        assert_eq!(m[1], [0.0, 0.0, MASK_VALUE]);
+        assert_eq!(m[2], [0.0, 0.0, 0.0]);
+        // Through attention: changing a later token leaves earlier outputs unchanged.
+        let mut store = ParamStore::new(&dev);
+        let att = Attention::new_self(&mut store.builder(1).sub("a"), 8, 2, 0.0).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let x = crate::common::random::randn(&mut rng, &[1, 4, 8], &dev).unwrap();
+        let y = crate::common::random::randn(&mut rng, &[1, 1, 8], &dev).unwrap();
+        let x2 = Tensor::cat(&[&x.narrow(1, 0, 3).unwrap(), &y], 1).unwrap();
+        let mask = causal_mask(4, &dev).unwrap();
+        let a = att.forward(&x, None, Some(&mask), &mut Ctx::Eval).unwrap();
+        let b = att.forward(&x2, None, Some(&mask), &mut Ctx::Eval).unwrap();
+        let d = (a.narrow(1, 0, 3).unwrap() - b.narrow(1, 0, 3).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-6, "{d}");
+        let last = (a.narrow(1, 3, 1).unwrap() - b.narrow(1, 3, 1).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(last > 1e-4, "{last}");
     }
 
     #[test]

@@ -11,6 +11,7 @@ pub mod fused;
 pub mod layers;
 pub mod mlp;
 mod skinny;
+pub mod tokens;
 pub mod transformer;
 
 use candle_core::Tensor;

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::traj::{Interpolation, KeyposeConfig};
 
+use crate::api::{InferenceOverrides, RegistryConfig};
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::OptimConfig;
 use crate::cond_model::NormConfig;
@@ -179,8 +180,10 @@ pub struct SegDiffInference {
     /// Threshold delta. Default `max`.
     pub delta: DeltaSpec,
     /// DDIM sampling steps SS. Default 50.
+    #[serde(alias = "ss")]
     pub sampling_steps: usize,
     /// DDIM inversion steps IS. Default 10.
+    #[serde(alias = "is")]
     pub inversion_steps: usize,
     /// Actions executed per prediction (n). Default 1.
     pub n_exec: usize,
@@ -246,36 +249,6 @@ impl SegDiffInference {
                 self.delta_r,
                 "a number > 0 (metres)",
             ));
-        }
-        Ok(())
-    }
-
-    /// Applies one `key=value` override (CLI / sweep axes).
-    pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        let num = |v: &str| -> Result<f64> {
-            v.parse::<f64>()
-                .map_err(|_| EngineError::invalid(key, v, "a number"))
-        };
-        match key {
-            "mode" => {
-                self.mode = DteMode::parse(value)
-                    .ok_or_else(|| EngineError::invalid("mode", value, DteMode::ACCEPTED))?
-            }
-            "eta" => self.eta = num(value)? as f32,
-            "delta" => self.delta = DeltaSpec::parse(value)?,
-            "sampling_steps" | "ss" => self.sampling_steps = num(value)? as usize,
-            "inversion_steps" | "is" => self.inversion_steps = num(value)? as usize,
-            "n_exec" => self.n_exec = num(value)? as usize,
-            "delta_r" => self.delta_r = num(value)? as f32,
-            "keypose_hold" => self.keypose_hold = num(value)? as usize,
-            "gripper_tolerance" => self.gripper_tolerance = num(value)? as f32,
-            other => {
-                return Err(EngineError::invalid(
-                    "inference override",
-                    other,
-                    "mode, eta, delta, sampling_steps, inversion_steps, n_exec, delta_r, keypose_hold, gripper_tolerance",
-                ))
-            }
         }
         Ok(())
     }
@@ -408,6 +381,37 @@ impl SegDiffConfig {
     }
 }
 
+impl RegistryConfig for SegDiffConfig {
+    fn named_profile(name: &str) -> Result<Self> {
+        SegDiffConfig::profile(name)
+    }
+    fn set_seed(&mut self, seed: u64) {
+        self.train.seed = seed;
+    }
+    fn check(&self) -> Result<()> {
+        SegDiffConfig::validate(self)
+    }
+    fn batch_size(&self) -> usize {
+        self.batch_size
+    }
+}
+
+impl InferenceOverrides for SegDiffInference {
+    fn check(&self) -> Result<()> {
+        if !(0.0..=1.0).contains(&self.eta) {
+            return Err(EngineError::invalid("eta", self.eta, "a number in [0, 1]"));
+        }
+        if !(self.delta_r > 0.0 && self.delta_r.is_finite()) {
+            return Err(EngineError::invalid(
+                "delta_r",
+                self.delta_r,
+                "a number > 0 (metres)",
+            ));
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -452,9 +456,15 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("sampling_steps"));
-        let mut i = SegDiffInference::default();
-        assert!(i.set("bogus", "1").unwrap_err().to_string().contains("eta"));
-        i.set("mode", "rand").unwrap();
-        assert_eq!(i.mode, DteMode::Rand);
+        let i = SegDiffInference::default();
+        let ov =
+            |k: &str, v: &str| crate::api::with_overrides(&i, &[(k.to_string(), v.to_string())]);
+        assert!(ov("bogus", "1").unwrap_err().to_string().contains("eta"));
+        assert_eq!(ov("mode", "rand").unwrap().mode, DteMode::Rand);
+        assert_eq!(ov("is", "4").unwrap().inversion_steps, 4);
+        assert_eq!(ov("delta", "p99").unwrap().delta, DeltaSpec::P99);
+        assert_eq!(ov("delta", "0.5").unwrap().delta, DeltaSpec::Value(0.5));
+        assert!(ov("mode", "bogus").unwrap_err().to_string().contains("dte"));
+        assert!(ov("eta", "7").unwrap_err().to_string().contains("eta"));
     }
 }

@@ -14,12 +14,15 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::ObsLayout;
 
+use crate::api::{RegisteredModel, TrainRequest};
 use crate::codec::ENC_DIM;
-use crate::common::checkpoint::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
+use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
-use crate::segdiff::config::{ReconStats, SegDiffConfig};
-use crate::segdiff::samples::{build_segdiff_samples, SampleSet, TrainEpisode};
+use crate::samples::{SampleSet, TrainEpisode};
+use crate::segdiff::config::{ReconStats, SegDiffConfig, SegDiffInference};
+use crate::segdiff::policy::SegDiffPolicy;
+use crate::segdiff::samples::build_segdiff_samples;
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
 pub const POLICY_NAME: &str = "segdiff";
@@ -83,6 +86,7 @@ pub fn train_segdiff(
         cfg.interp_len,
         cfg.interpolation,
         &cfg.keypose,
+        obs_layout,
     )
     .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))?;
     let mut last_loss = f32::NAN;
@@ -178,30 +182,62 @@ impl SegDiffModel {
 
     /// Loads a SegDiff checkpoint; a checkpoint of another policy is an error naming it.
     pub fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let side: crate::common::checkpoint::CheckpointSidecar<serde_json::Value> =
-            read_checkpoint_meta(weights)?;
-        let policy = side
-            .meta
-            .get("policy")
-            .and_then(|p| p.as_str())
-            .unwrap_or("<none>")
-            .to_string();
-        if policy != POLICY_NAME {
-            return Err(EngineError::Checkpoint {
-                path: weights.to_path_buf(),
-                message: format!("checkpoint is for policy `{policy}`, not `{POLICY_NAME}`"),
-            });
-        }
-        let meta: SegDiffMeta =
-            serde_json::from_value(side.meta).map_err(|e| EngineError::Checkpoint {
-                path: weights.to_path_buf(),
-                message: format!(
-                    "sidecar metadata does not match this version's SegDiff config: {e}"
-                ),
-            })?;
+        let meta: SegDiffMeta = load_sidecar(weights, POLICY_NAME)?;
         meta.config.validate()?;
         let model = CondModel::build(meta.model.clone(), device)?;
         load_checkpoint(weights, &model.params)?;
         Ok(SegDiffModel { meta, model })
+    }
+}
+
+impl RegisteredModel for SegDiffModel {
+    type Config = SegDiffConfig;
+    type Inference = SegDiffInference;
+    type Runtime = SegDiffPolicy;
+
+    fn train(
+        req: &TrainRequest,
+        cfg: &SegDiffConfig,
+        progress: &mut dyn FnMut(TrainProgress),
+    ) -> Result<(Self, Vec<(usize, f32)>)> {
+        let (model, recon) = train_segdiff(
+            req.episodes,
+            cfg,
+            req.task,
+            req.obs_layout,
+            req.dataset_hash,
+            req.device,
+            progress,
+        )?;
+        Ok((model, recon.sample.into_iter().zip(recon.rmse).collect()))
+    }
+    fn save(&self, weights: &Path) -> Result<()> {
+        SegDiffModel::save(self, weights)
+    }
+    fn load(weights: &Path, device: &Device) -> Result<Self> {
+        SegDiffModel::load(weights, device)
+    }
+    fn summary(&self) -> serde_json::Value {
+        serde_json::json!({
+            "policy": POLICY_NAME,
+            "train_samples": self.meta.train_samples,
+            "final_loss": self.meta.final_loss,
+            "recon": self.meta.recon,
+        })
+    }
+    fn train_samples(&self) -> usize {
+        self.meta.train_samples
+    }
+    fn param_count(&self) -> usize {
+        self.model.params.num_elements()
+    }
+    fn stored_inference(&self) -> &SegDiffInference {
+        &self.meta.config.inference
+    }
+    fn config_inference(cfg: &SegDiffConfig) -> &SegDiffInference {
+        &cfg.inference
+    }
+    fn into_runtime(self, inference: SegDiffInference) -> Result<SegDiffPolicy> {
+        SegDiffPolicy::new(self, inference)
     }
 }

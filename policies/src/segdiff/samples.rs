@@ -7,78 +7,12 @@
 //! (position + rot6d + gripper). The condition is the flattened observation history of `h`
 //! frames, padded at the episode start by repeating the first frame.
 
-use segbench_core::traj::{extract_keyposes, resample_actions, segment_samples, segment_slice};
+use segbench_core::traj::{resample_actions, segment_samples, segment_slice};
 use segbench_core::traj::{Interpolation, KeyposeConfig};
-use segbench_core::{Action, CoreError};
+use segbench_core::{CoreError, ObsLayout};
 
-use crate::codec::{encode_all, ENC_DIM};
-
-/// One demonstration as the policies see it: per-step flat observations and actions.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TrainEpisode {
-    /// Observation before each action, `obs[t]` of length obs_dim.
-    pub obs: Vec<Vec<f32>>,
-    /// Absolute actions `a_t`.
-    pub actions: Vec<Action>,
-}
-
-/// Conditions and targets as flat row-major matrices.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct SampleSet {
-    /// `n x cond_dim` observation histories (unnormalised).
-    pub cond: Vec<f32>,
-    /// `n x horizon x ENC_DIM` encoded target trajectories (unnormalised).
-    pub target: Vec<f32>,
-    /// Number of samples.
-    pub n: usize,
-    /// Values per condition row (`n_obs_steps * obs_dim`).
-    pub cond_dim: usize,
-    /// Observation frames per condition row.
-    pub n_obs_steps: usize,
-    /// Steps per target trajectory (L for SegDiff, the horizon for DP).
-    pub horizon: usize,
-    /// Episode each sample came from.
-    pub episode: Vec<usize>,
-    /// Number of keyposes found per episode.
-    pub keyposes_per_episode: Vec<usize>,
-}
-
-impl SampleSet {
-    /// Values per target row.
-    pub fn target_dim(&self) -> usize {
-        self.horizon * ENC_DIM
-    }
-}
-
-/// The flattened history `o_{t-h+1..=t}` (padded with `o_0` at the start).
-pub fn obs_history(obs: &[Vec<f32>], t: usize, h: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(h * obs.first().map_or(0, |o| o.len()));
-    for i in 0..h {
-        let back = h - 1 - i;
-        let idx = t.saturating_sub(back);
-        out.extend_from_slice(&obs[idx]);
-    }
-    out
-}
-
-/// Checks that an episode is usable and returns its observation width.
-pub fn check_episode(i: usize, ep: &TrainEpisode) -> Result<usize, CoreError> {
-    if ep.actions.is_empty() || ep.obs.len() != ep.actions.len() {
-        return Err(CoreError::Trajectory(format!(
-            "episode {i}: {} observations for {} actions (need equal, non-zero counts)",
-            ep.obs.len(),
-            ep.actions.len()
-        )));
-    }
-    let d = ep.obs[0].len();
-    if let Some(t) = ep.obs.iter().position(|o| o.len() != d) {
-        return Err(CoreError::Trajectory(format!(
-            "episode {i}: observation {t} has {} values, the first has {d}",
-            ep.obs[t].len()
-        )));
-    }
-    Ok(d)
-}
+use crate::codec::encode_all;
+use crate::samples::{check_episodes, episode_keyposes, obs_history, SampleSet, TrainEpisode};
 
 /// Builds SegDiff's training samples.
 pub fn build_segdiff_samples(
@@ -87,24 +21,18 @@ pub fn build_segdiff_samples(
     interp_len: usize,
     interpolation: Interpolation,
     keypose: &KeyposeConfig,
+    layout: &ObsLayout,
 ) -> Result<SampleSet, CoreError> {
-    keypose.validate()?;
+    let all_keys = episode_keyposes(episodes, layout, keypose)?;
     let mut set = SampleSet {
         horizon: interp_len,
         ..Default::default()
     };
-    let mut obs_dim = None;
+    let obs_dim = check_episodes(episodes)?;
     for (i, ep) in episodes.iter().enumerate() {
-        let d = check_episode(i, ep)?;
-        if *obs_dim.get_or_insert(d) != d {
-            return Err(CoreError::Trajectory(format!(
-                "episode {i}: observation width {d} differs from episode 0's {}",
-                obs_dim.unwrap_or(0)
-            )));
-        }
-        let keys = extract_keyposes(&ep.actions, keypose)?;
+        let keys = &all_keys[i];
         set.keyposes_per_episode.push(keys.len());
-        for s in segment_samples(&keys, ep.actions.len())? {
+        for s in segment_samples(keys, ep.actions.len())? {
             let sub = segment_slice(&ep.actions, &s)?;
             let resampled = resample_actions(sub, interp_len, interpolation)?;
             set.target.extend(encode_all(&resampled));
@@ -126,6 +54,8 @@ pub fn build_segdiff_samples(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::codec::ENC_DIM;
+    use segbench_core::Action;
 
     fn episode() -> TrainEpisode {
         // Move along x for 10 steps with a min-jerk-like ease, dwell 3 steps, then close.
@@ -154,6 +84,7 @@ mod tests {
             8,
             Interpolation::Cubic,
             &Default::default(),
+            &ObsLayout::from_sizes(&[("t", 1), ("one", 1)]),
         )
         .unwrap();
         // One sample per frame before the last keypose (the last frame).
@@ -174,8 +105,16 @@ mod tests {
     fn mismatched_episode_is_an_error() {
         let mut ep = episode();
         ep.obs.pop();
-        let err = build_segdiff_samples(&[ep], 1, 8, Interpolation::Cubic, &Default::default())
-            .unwrap_err();
+        let layout = ObsLayout::from_sizes(&[("t", 1), ("one", 1)]);
+        let err = build_segdiff_samples(
+            &[ep],
+            1,
+            8,
+            Interpolation::Cubic,
+            &Default::default(),
+            &layout,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("episode 0"), "{err}");
     }
 }

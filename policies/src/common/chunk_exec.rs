@@ -6,11 +6,11 @@
 
 use std::collections::VecDeque;
 
-use segbench_core::{Action, Telemetry};
+use segbench_core::{Action, ObsHistory, Telemetry};
 
 use crate::codec::{decode, decode_all, ENC_DIM};
+use crate::common::ensemble::{EnsembleWeights, TemporalEnsembler};
 use crate::common::error::{EngineError, Result};
-use crate::dp::ensemble::{EnsembleWeights, TemporalEnsembler};
 
 /// One slot's pending actions: a queue (without TE) or overlapping predictions (with TE).
 /// `te` below is the policy's `temporal_ensembling` setting, the same on every call.
@@ -81,4 +81,24 @@ impl ChunkExecutor {
         })?;
         decode(&row).map_err(|e| EngineError::invalid("ensembled action", e, "a decodable action"))
     }
+}
+
+/// Appends the last `n_frames` frames of `hist` (padded with its oldest frame) to `rows`,
+/// checking each frame's width: the input row of a policy conditioned on a history.
+pub fn history_rows(
+    hist: &ObsHistory,
+    n_frames: usize,
+    obs_dim: usize,
+    rows: &mut Vec<f32>,
+) -> Result<()> {
+    let frames = hist
+        .last_n(n_frames)
+        .map_err(|e| EngineError::invalid("observation history", e, "at least one frame"))?;
+    for f in frames {
+        if f.state.len() != obs_dim {
+            return Err(EngineError::shape("observation", obs_dim, f.state.len()));
+        }
+        rows.extend_from_slice(&f.state);
+    }
+    Ok(())
 }

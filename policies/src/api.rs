@@ -1,0 +1,613 @@
+//! The policy plug-in contract: what a policy module gives the registry and what it gets.
+//!
+//! A policy is a [`PolicyEntry`]: a trainer ([`TrainFn`], fed a [`TrainRequest`] with the
+//! demonstrations as [`crate::samples::TrainEpisode`]s), a loader ([`LoadFn`]) and a resolver
+//! ([`ResolveFn`]). Training configs implement [`RegistryConfig`] and inference settings
+//! [`InferenceOverrides`]; both are resolved by the same serde machinery here (profile ->
+//! TOML -> dotted `key=value` overrides), so unknown keys and bad values are errors in one
+//! format, naming the key and the accepted ones. Nothing in this module knows any policy.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Device;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+use segbench_core::{ObsLayout, Policy};
+
+use crate::common::error::{EngineError, Result};
+use crate::samples::TrainEpisode;
+
+/// Progress of a training run (for bars and learning curves).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainProgress {
+    /// Steps done.
+    pub step: u64,
+    /// Total steps.
+    pub total: u64,
+    /// Loss of the last step.
+    pub loss: f32,
+    /// Mean loss since the previous report.
+    pub mean_loss: f32,
+}
+
+/// Everything a trainer needs.
+pub struct TrainRequest<'a> {
+    /// Demonstrations.
+    pub episodes: &'a [TrainEpisode],
+    /// Task id.
+    pub task: &'a str,
+    /// Observation layout of the task.
+    pub obs_layout: &'a ObsLayout,
+    /// SHA-256 of the demo file.
+    pub dataset_hash: &'a str,
+    /// `quick` or `paper`.
+    pub profile: &'a str,
+    /// Optional TOML text overriding the profile.
+    pub config_toml: Option<&'a str>,
+    /// Dotted `key=value` overrides applied last.
+    pub sets: &'a [(String, String)],
+    /// Training seed (overrides the config's).
+    pub seed: u64,
+    /// Where to write the weights (`.safetensors`; sidecar next to it).
+    pub out: &'a Path,
+    /// Device.
+    pub device: &'a Device,
+}
+
+/// What a trainer returns.
+#[derive(Debug, Clone)]
+pub struct TrainOutput {
+    /// Weights path written.
+    pub weights: PathBuf,
+    /// Resolved config as JSON (written next to results).
+    pub resolved_config: serde_json::Value,
+    /// Short summary (final loss, sample count, policy-specific statistics).
+    pub summary: serde_json::Value,
+    /// Training samples built from the demonstrations.
+    pub train_samples: usize,
+    /// Parameter count of the network.
+    pub params: usize,
+    /// Training batch size of the resolved config.
+    pub batch_size: usize,
+    /// Per-sample reconstruction RMSE `(sample, rmse)` (SegDiff only).
+    pub recon: Vec<(usize, f32)>,
+}
+
+/// Trains and saves a checkpoint, reporting progress.
+pub type TrainFn = fn(&TrainRequest, &mut dyn FnMut(TrainProgress)) -> Result<TrainOutput>;
+/// Loads a checkpoint with inference overrides.
+pub type LoadFn = fn(&Path, &[(String, String)], &Device) -> Result<Box<dyn Policy>>;
+/// Resolves `(profile, toml, overrides, seed)` into the training config as JSON.
+pub type ResolveFn = fn(&str, Option<&str>, &[(String, String)], u64) -> Result<serde_json::Value>;
+
+/// One registered policy.
+pub struct PolicyEntry {
+    /// Registry name (`segdiff`, `dp`, `act`, ...), also the checkpoint's `policy` field.
+    pub name: &'static str,
+    /// One-line description.
+    pub about: &'static str,
+    /// Trains and saves a checkpoint.
+    pub train: TrainFn,
+    /// Loads a checkpoint with inference overrides.
+    pub load: LoadFn,
+    /// The resolved config of a profile + overrides, as JSON (for hashing and `--dry-run`).
+    pub resolve: ResolveFn,
+    /// Checks inference overrides against the policy's inference settings without a
+    /// checkpoint (sweep `--dry-run` / expansion, before any compute).
+    pub check_overrides: CheckOverridesFn,
+    /// Optional benchmark hooks (`segbench bench policies`): the variants to time and the
+    /// PyTorch reference spec of a checkpoint. `None`: the policy is benchmarked with its
+    /// stored inference settings (one `default` variant) and no PyTorch reference.
+    pub bench: Option<&'static BenchHooks>,
+}
+
+/// Checks `key=value` inference overrides on the default inference settings of a profile.
+pub type CheckOverridesFn = fn(&str, &[(String, String)]) -> Result<()>;
+
+/// What a policy offers `segbench bench policies` beyond training and loading.
+pub struct BenchHooks {
+    /// Training-config overrides of the few-step timing run (e.g. fewer reconstruction
+    /// samples after training, which is not what is timed).
+    pub train_sets: &'static [(&'static str, &'static str)],
+    /// The inference variants to time at a profile (`quick` / `paper`), in report order.
+    pub variants: fn(&str) -> Result<Vec<BenchVariant>>,
+    /// What the PyTorch reference needs to rebuild the network, loss and optimiser of a
+    /// saved checkpoint (`scripts/torch_reference.py` reads it).
+    pub torch_spec: fn(&Path) -> Result<serde_json::Value>,
+}
+
+/// One inference variant a policy is timed with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchVariant {
+    /// Short id (`dte_is10_ss50`, `wo_te`, `w_te`, `te`, `default`).
+    pub name: String,
+    /// Human label for tables.
+    pub label: String,
+    /// Inference overrides given to the loader.
+    pub overrides: Vec<(String, String)>,
+    /// The computation of one prediction, as the PyTorch reference runs it; `None`: no
+    /// reference (the report has no ratio for it).
+    pub workload: Option<TorchWorkload>,
+}
+
+impl BenchVariant {
+    /// A variant from string pairs.
+    pub fn new(
+        name: &str,
+        label: impl Into<String>,
+        overrides: &[(&str, String)],
+        workload: Option<TorchWorkload>,
+    ) -> Self {
+        BenchVariant {
+            name: name.into(),
+            label: label.into(),
+            overrides: overrides
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.clone()))
+                .collect(),
+            workload,
+        }
+    }
+}
+
+/// What the PyTorch reference runs for one prediction of an inference variant.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TorchWorkload {
+    /// Invert B buffers with IS steps, then sample `[noise; inverted]` (2B rows) with SS.
+    SegdiffDte {
+        /// IS.
+        inversion_steps: usize,
+        /// SS.
+        sampling_steps: usize,
+    },
+    /// Sample B noise rows with SS steps.
+    DpSample {
+        /// SS.
+        sampling_steps: usize,
+    },
+    /// One decoder pass of B observations (z = 0).
+    ActDecode,
+}
+
+impl TorchWorkload {
+    /// Stable key shared by the Rust report and the PyTorch results.
+    pub fn key(&self) -> String {
+        match self {
+            TorchWorkload::SegdiffDte {
+                inversion_steps,
+                sampling_steps,
+            } => format!("segdiff_dte_is{inversion_steps}_ss{sampling_steps}"),
+            TorchWorkload::DpSample { sampling_steps } => format!("dp_ss{sampling_steps}"),
+            TorchWorkload::ActDecode => "act".into(),
+        }
+    }
+}
+
+/// A trained model as the registry's generic train / load entries see it: every policy's
+/// model type implements this once, and [`entry`] builds its [`PolicyEntry`].
+pub trait RegisteredModel: Sized {
+    /// The training config (profile, TOML and `--set` resolution).
+    type Config: RegistryConfig;
+    /// The inference settings stored in the checkpoint and overridable at load time.
+    type Inference: InferenceOverrides;
+    /// The runtime policy.
+    type Runtime: Policy + 'static;
+    /// Trains on the request's demonstrations with the resolved config; returns the model
+    /// and per-sample reconstruction RMSE `(sample, rmse)` where the policy measures it.
+    fn train(
+        req: &TrainRequest,
+        cfg: &Self::Config,
+        progress: &mut dyn FnMut(TrainProgress),
+    ) -> Result<(Self, Vec<(usize, f32)>)>;
+    /// Saves weights and sidecar atomically at `weights`.
+    fn save(&self, weights: &Path) -> Result<()>;
+    /// Loads a checkpoint; one of another policy is an error naming it.
+    fn load(weights: &Path, device: &Device) -> Result<Self>;
+    /// The short summary written to `train_info.json`.
+    fn summary(&self) -> serde_json::Value;
+    /// Training samples built from the demonstrations.
+    fn train_samples(&self) -> usize;
+    /// Parameter count of the network.
+    fn param_count(&self) -> usize;
+    /// The inference settings stored with the model.
+    fn stored_inference(&self) -> &Self::Inference;
+    /// The default inference settings of a training config (for checking overrides before
+    /// a model exists).
+    fn config_inference(cfg: &Self::Config) -> &Self::Inference;
+    /// The runtime policy with the given inference settings.
+    fn into_runtime(self, inference: Self::Inference) -> Result<Self::Runtime>;
+}
+
+/// The registry line of a policy whose model implements [`RegisteredModel`].
+pub const fn entry<M: RegisteredModel>(name: &'static str, about: &'static str) -> PolicyEntry {
+    PolicyEntry {
+        name,
+        about,
+        train: train_entry::<M>,
+        load: load_entry::<M>,
+        resolve: resolve_json::<M::Config>,
+        check_overrides: check_overrides_entry::<M>,
+        bench: None,
+    }
+}
+
+impl PolicyEntry {
+    /// The same entry with benchmark hooks.
+    pub const fn with_bench(self, hooks: &'static BenchHooks) -> Self {
+        PolicyEntry {
+            bench: Some(hooks),
+            ..self
+        }
+    }
+}
+
+fn train_entry<M: RegisteredModel>(
+    req: &TrainRequest,
+    progress: &mut dyn FnMut(TrainProgress),
+) -> Result<TrainOutput> {
+    let cfg: M::Config = resolve_profile(req.profile, req.config_toml, req.sets, req.seed)?;
+    let (model, recon) = M::train(req, &cfg, progress)?;
+    model.save(req.out)?;
+    Ok(TrainOutput {
+        weights: req.out.to_path_buf(),
+        resolved_config: config_json(&cfg)?,
+        summary: model.summary(),
+        train_samples: model.train_samples(),
+        params: model.param_count(),
+        batch_size: cfg.batch_size(),
+        recon,
+    })
+}
+
+fn load_entry<M: RegisteredModel>(
+    weights: &Path,
+    overrides: &[(String, String)],
+    device: &Device,
+) -> Result<Box<dyn Policy>> {
+    let model = M::load(weights, device)?;
+    let inf = with_overrides(model.stored_inference(), overrides)?;
+    Ok(Box::new(model.into_runtime(inf)?))
+}
+
+fn check_overrides_entry<M: RegisteredModel>(
+    profile: &str,
+    overrides: &[(String, String)],
+) -> Result<()> {
+    let cfg = M::Config::named_profile(profile)?;
+    let inf = with_overrides(M::config_inference(&cfg), overrides)?;
+    inf.check()
+}
+
+impl std::fmt::Debug for PolicyEntry {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PolicyEntry")
+            .field("name", &self.name)
+            .field("about", &self.about)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A policy's training config as the registry resolves it: a named profile, then a TOML
+/// file, then dotted overrides, then the run's seed, then the config's own checks.
+pub trait RegistryConfig: Serialize + DeserializeOwned {
+    /// The named profile (`quick` / `paper`); an unknown name is an error naming both.
+    fn named_profile(name: &str) -> Result<Self>;
+    /// Sets the seed of weight initialisation and every training draw.
+    fn set_seed(&mut self, seed: u64);
+    /// Checks the config's invariants.
+    fn check(&self) -> Result<()>;
+    /// Training batch size.
+    fn batch_size(&self) -> usize;
+}
+
+/// A policy's inference settings, which checkpoints store and `--set key=value` overrides
+/// (without retraining) at load time. Overrides go through the same serde resolution as
+/// training configs ([`with_overrides`]): the type denies unknown fields and declares short
+/// spellings as `#[serde(alias = ...)]`, so there is no hand-kept key list.
+pub trait InferenceOverrides: Clone + Serialize + DeserializeOwned {
+    /// Range checks that need no model (a value's own domain), naming the bad value.
+    fn check(&self) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// `profile` + `config_toml` + `sets`, with `seed`, checked (see [`RegistryConfig`]).
+pub fn resolve_profile<C: RegistryConfig>(
+    profile: &str,
+    config_toml: Option<&str>,
+    sets: &[(String, String)],
+    seed: u64,
+) -> Result<C> {
+    let mut c: C = resolve_config(&C::named_profile(profile)?, config_toml, sets)?;
+    c.set_seed(seed);
+    c.check()?;
+    Ok(c)
+}
+
+/// [`resolve_profile`] as JSON: every policy's [`ResolveFn`].
+pub fn resolve_json<C: RegistryConfig>(
+    profile: &str,
+    config_toml: Option<&str>,
+    sets: &[(String, String)],
+    seed: u64,
+) -> Result<serde_json::Value> {
+    config_json(&resolve_profile::<C>(profile, config_toml, sets, seed)?)
+}
+
+/// A config as JSON (the resolved config written next to results).
+pub fn config_json<T: Serialize>(config: &T) -> Result<serde_json::Value> {
+    serde_json::to_value(config).map_err(|e| json_err("config", e))
+}
+
+/// A checkpoint's stored inference settings with the load-time `overrides` applied in order.
+///
+/// Each key is a field of `I` or one of its serde aliases; an alias replaces the field it
+/// names (found by asking serde which field it duplicates). Unknown keys and bad values are
+/// serde's errors, which name the key and list the accepted fields.
+pub fn with_overrides<I: InferenceOverrides>(
+    stored: &I,
+    overrides: &[(String, String)],
+) -> Result<I> {
+    let mut obj = match serde_json::to_value(stored).map_err(|e| json_err("inference", e))? {
+        serde_json::Value::Object(m) => m,
+        other => {
+            return Err(EngineError::invalid(
+                "inference settings",
+                other,
+                "a table of fields",
+            ))
+        }
+    };
+    for (key, raw) in overrides {
+        let value = parse_scalar(raw);
+        let bad = |e: serde_json::Error| {
+            EngineError::invalid(
+                format!("inference override `{key}={raw}`"),
+                e,
+                "the policy's inference fields",
+            )
+        };
+        if obj.contains_key(key) {
+            obj.insert(key.clone(), value);
+            serde_json::from_value::<I>(serde_json::Value::Object(obj.clone())).map_err(bad)?;
+            continue;
+        }
+        let mut probe = obj.clone();
+        probe.insert(key.clone(), value.clone());
+        match serde_json::from_value::<I>(serde_json::Value::Object(probe)) {
+            Err(e) if e.to_string().contains("duplicate field") => {
+                // `key` is an alias of a field present in `obj`: drop that field.
+                let target = obj
+                    .keys()
+                    .find(|field| {
+                        let mut without = obj.clone();
+                        without.remove(*field);
+                        without.insert(key.clone(), value.clone());
+                        !serde_json::from_value::<I>(serde_json::Value::Object(without))
+                            .is_err_and(|e| e.to_string().contains("duplicate field"))
+                    })
+                    .cloned()
+                    .ok_or_else(|| bad(e))?;
+                obj.remove(&target);
+                obj.insert(target, value);
+                serde_json::from_value::<I>(serde_json::Value::Object(obj.clone())).map_err(bad)?;
+            }
+            Err(e) => return Err(bad(e)),
+            Ok(_) => {
+                obj.insert(key.clone(), value);
+            }
+        }
+    }
+    let inf: I = serde_json::from_value(serde_json::Value::Object(obj)).map_err(|e| {
+        EngineError::invalid("inference overrides", e, "the policy's inference fields")
+    })?;
+    inf.check()?;
+    Ok(inf)
+}
+
+/// Resolves a config: `base`, then the TOML text's fields, then dotted overrides.
+///
+/// Unknown keys are errors (the config types deny unknown fields); override values are
+/// parsed as TOML/JSON scalars when they look like numbers, booleans or arrays, else taken
+/// as strings.
+pub fn resolve_config<C: Serialize + DeserializeOwned>(
+    base: &C,
+    config_toml: Option<&str>,
+    sets: &[(String, String)],
+) -> Result<C> {
+    let mut v = serde_json::to_value(base).map_err(|e| json_err("config", e))?;
+    if let Some(text) = config_toml {
+        let t: toml::Value = toml::from_str(text)
+            .map_err(|e| EngineError::invalid("config file", e.message(), "valid TOML"))?;
+        let j = serde_json::to_value(t).map_err(|e| json_err("config file", e))?;
+        merge(&mut v, j);
+    }
+    for (k, val) in sets {
+        set_path(&mut v, k, parse_scalar(val))?;
+    }
+    serde_json::from_value(v).map_err(|e| {
+        let keys: Vec<&str> = sets.iter().map(|(k, _)| k.as_str()).collect();
+        let what = if keys.is_empty() {
+            "config".to_string()
+        } else {
+            format!("config (overrides: {})", keys.join(", "))
+        };
+        EngineError::invalid(what, e, "fields of the policy config")
+    })
+}
+
+fn json_err(what: &str, e: serde_json::Error) -> EngineError {
+    EngineError::invalid(what, e, "serialisable config")
+}
+
+fn merge(dst: &mut serde_json::Value, src: serde_json::Value) {
+    match (dst, src) {
+        (serde_json::Value::Object(d), serde_json::Value::Object(s)) => {
+            for (k, v) in s {
+                match d.get_mut(&k) {
+                    // A tagged table (`kind = ...`) switching kind replaces the whole table.
+                    Some(existing)
+                        if existing.is_object()
+                            && v.is_object()
+                            && (v.get("kind").is_none()
+                                || v.get("kind") == existing.get("kind")) =>
+                    {
+                        merge(existing, v)
+                    }
+                    _ => {
+                        d.insert(k, v);
+                    }
+                }
+            }
+        }
+        (d, s) => *d = s,
+    }
+}
+
+fn parse_scalar(s: &str) -> serde_json::Value {
+    if let Ok(v) = serde_json::from_str::<serde_json::Value>(s) {
+        return v;
+    }
+    serde_json::Value::String(s.to_string())
+}
+
+fn set_path(v: &mut serde_json::Value, path: &str, value: serde_json::Value) -> Result<()> {
+    let mut cur = v;
+    let parts: Vec<&str> = path.split('.').collect();
+    for (i, p) in parts.iter().enumerate() {
+        let obj = cur.as_object_mut().ok_or_else(|| {
+            EngineError::invalid(
+                "override key",
+                path,
+                "a dotted path into the config's tables",
+            )
+        })?;
+        if i + 1 == parts.len() {
+            // A key the serialised config lacks may still be a field (one not serialised at
+            // its default, e.g. `keypose.method`); the typed deserialisation that follows
+            // rejects it, listing the fields, if it is not.
+            obj.insert(p.to_string(), value);
+            return Ok(());
+        }
+        // A table the serialised config lacks (one skipped at its default, e.g.
+        // `keypose.awe`) is created; the typed deserialisation rejects it if it is no field.
+        cur = obj
+            .entry(p.to_string())
+            .or_insert_with(|| serde_json::Value::Object(Default::default()));
+    }
+    Ok(())
+}
+
+/// Parses `key=value` strings.
+pub fn parse_sets(items: &[String]) -> Result<Vec<(String, String)>> {
+    items
+        .iter()
+        .map(|s| {
+            s.split_once('=')
+                .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+                .ok_or_else(|| EngineError::invalid("override", s, "key=value"))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Inf {
+        eta: f32,
+        #[serde(alias = "ss")]
+        sampling_steps: usize,
+        mode: String,
+    }
+    impl Default for Inf {
+        fn default() -> Self {
+            Inf {
+                eta: 0.25,
+                sampling_steps: 50,
+                mode: "dte".into(),
+            }
+        }
+    }
+    impl InferenceOverrides for Inf {
+        fn check(&self) -> Result<()> {
+            if !(0.0..=1.0).contains(&self.eta) {
+                return Err(EngineError::invalid("eta", self.eta, "a number in [0, 1]"));
+            }
+            Ok(())
+        }
+    }
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+    #[serde(default, deny_unknown_fields)]
+    struct Cfg {
+        batch_size: usize,
+        interp_len: usize,
+        inference: Inf,
+    }
+
+    fn sets(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
+        pairs
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect()
+    }
+
+    #[test]
+    fn training_overrides_and_unknown_keys() {
+        let base = Cfg::default();
+        let c: Cfg = resolve_config(
+            &base,
+            None,
+            &sets(&[("interp_len", "10"), ("inference.eta", "0.5")]),
+        )
+        .unwrap();
+        assert_eq!((c.interp_len, c.inference.eta), (10, 0.5));
+        let err = resolve_config(&base, None, &sets(&[("inference.bogus", "1")]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("inference.bogus") && err.contains("eta"),
+            "{err}"
+        );
+        let toml = "batch_size = 32\n[inference]\nmode = \"rand\"\n";
+        let c: Cfg = resolve_config(&base, Some(toml), &[]).unwrap();
+        assert_eq!((c.batch_size, c.inference.mode.as_str()), (32, "rand"));
+        let err = resolve_config::<Cfg>(&base, Some("nope = 1"), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("nope"), "{err}");
+    }
+
+    #[test]
+    fn inference_overrides_use_serde_fields_and_aliases() {
+        let base = Inf::default();
+        let i = with_overrides(&base, &sets(&[("ss", "10"), ("mode", "rand")])).unwrap();
+        assert_eq!((i.sampling_steps, i.mode.as_str()), (10, "rand"));
+        let i = with_overrides(&base, &sets(&[("ss", "10"), ("sampling_steps", "3")])).unwrap();
+        assert_eq!(i.sampling_steps, 3);
+        let err = with_overrides(&base, &sets(&[("bogus", "1")]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("bogus") && err.contains("sampling_steps"),
+            "{err}"
+        );
+        let err = with_overrides(&base, &sets(&[("ss", "many")]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("ss=many"), "{err}");
+        let err = with_overrides(&base, &sets(&[("eta", "7")]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("eta") && err.contains("[0, 1]"), "{err}");
+        assert_eq!(with_overrides(&base, &[]).unwrap(), base);
+        assert!(parse_sets(&["a=1".into()]).is_ok());
+        assert!(parse_sets(&["a".into()]).is_err());
+    }
+}

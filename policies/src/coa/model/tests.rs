@@ -1,0 +1,228 @@
+//! Unit tests of the CoA model: the stop rule, memorising a chain under teacher forcing and
+//! regenerating it with latent feedback, determinism from the seed, checkpoints, bad data,
+//! and the policy's telemetry.
+
+use super::*;
+use crate::api::entry;
+use crate::coa::samples::ProprioMap;
+use segbench_core::{Action, ObsHistory, Observation, Policy};
+
+const QUAT: [f32; 4] = [0.0, 0.0, 0.0, 1.0];
+
+fn layout() -> ObsLayout {
+    ObsLayout::from_sizes(&[
+        ("eef_pos", 3),
+        ("eef_quat", 4),
+        ("gripper", 1),
+        ("target", 3),
+    ])
+}
+
+/// Demo `i`: 14 eased steps from a start to a target, then 4 held frames (one segment of
+/// 18 actions ending at the last frame).
+fn episode(i: usize) -> TrainEpisode {
+    let f = i as f32;
+    let start = [0.0, 0.05 * f, 0.2];
+    let target = [0.15 - 0.1 * f, 0.1, 0.05 + 0.05 * f];
+    let (mut obs, mut actions) = (Vec::new(), Vec::new());
+    let mut pos = start;
+    for t in 0..18 {
+        let mut o = pos.to_vec();
+        o.extend(QUAT);
+        o.push(0.0);
+        o.extend(target);
+        obs.push(o);
+        let s = ((t + 1) as f32 / 14.0).min(1.0);
+        let e = s * (2.0 - s); // ease-out, as the scripted experts
+        let p = [0, 1, 2].map(|k| start[k] + e * (target[k] - start[k]));
+        actions.push(Action::new(p, QUAT, 0.0));
+        pos = p;
+    }
+    TrainEpisode { obs, actions }
+}
+
+fn cfg(steps: u64, seed: u64) -> CoaConfig {
+    let mut c = CoaConfig::quick();
+    c.train_steps = steps;
+    c.seed = seed;
+    c.net.hidden_dim = 32;
+    c.net.ff_dim = 64;
+    c.net.dec_layers = 1;
+    c.batch_size = 16;
+    c
+}
+
+fn train(eps: &[TrainEpisode], c: &CoaConfig) -> CoaModel {
+    train_coa(eps, c, "t", &layout(), "h", &Device::Cpu, &mut |_| {}).unwrap()
+}
+
+#[test]
+fn the_stop_rule_fires_where_a_straight_chain_returns_to_the_current_position() {
+    let k = [0.6f32, -0.2, 0.3];
+    let p = [-0.4f32, 0.3, 0.1];
+    // Walking back from k through p in tenths of k - p.
+    let at = |j: usize| [0, 1, 2].map(|d| k[d] + 0.1 * j as f32 * (p[d] - k[d]));
+    let stop = (0..20).find(|&j| should_stop(&k, &at(j), &p, 0.01));
+    assert_eq!(stop, Some(10));
+    // Already at the keyframe: the one-action chain stops at once.
+    assert!(should_stop(&k, &k, &[k[0] + 0.001, k[1], k[2]], 0.01));
+    // A chain walking away from p (the far side of k) never stops by the rule.
+    let away = |j: usize| [0, 1, 2].map(|d| k[d] - 0.1 * j as f32 * (p[d] - k[d]));
+    assert!((1..40).all(|j| !should_stop(&k, &away(j), &p, 0.01)));
+}
+
+#[test]
+fn teacher_forced_head_0_reproduces_a_memorised_chain_and_generation_follows_it() {
+    let eps = vec![episode(0)];
+    let mut c = cfg(600, 0);
+    c.optim.lr_warmup_steps = 20;
+    let mut curve = Vec::new();
+    let m = train_coa(&eps, &c, "t", &layout(), "h", &Device::Cpu, &mut |p| {
+        curve.push(p.mean_loss)
+    })
+    .unwrap();
+    assert!(m.meta.final_action_l1 < 0.03, "{curve:?}");
+    // The full-segment chain from frame 0, normalised, keyframe first.
+    let n = m.meta.tokens.chain_len;
+    assert_eq!(n, 18);
+    let mut enc = encode_all(&eps[0].actions);
+    m.meta.act_norm.normalize_slice(&mut enc).unwrap();
+    let seg = Segment {
+        episode: 0,
+        start: 0,
+        end: 17,
+    };
+    for idx in [0, 6, 12] {
+        let (seq, mask) = chain_target(&enc, &seg, idx, n);
+        let pred = m.teacher_forced_actions(&eps[0].obs[idx], &seq).unwrap();
+        let err = seq
+            .iter()
+            .zip(&pred)
+            .enumerate()
+            .filter(|(i, _)| mask[i / ENC_DIM] > 0.0)
+            .map(|(_, (a, b))| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(err < 0.08, "start {idx}: max error {err}");
+    }
+    // Free generation from the first frame: keyframe first, ends near the start pose.
+    let chain = &m.predict_chains(&eps[0].obs[0], n, 0.01).unwrap()[0];
+    let key = &chain.actions[(chain.len() - 1) * ENC_DIM..];
+    let err = (0..3)
+        .map(|d| (key[d] - enc[17 * ENC_DIM + d]).abs())
+        .fold(0f32, f32::max);
+    assert!(err < 0.1, "keyframe off by {err}");
+    assert_eq!((chain.len(), chain.stop), (18, StopReason::Cap));
+    // From frame 6 the demonstrated chain a_6 ..= a_17 has 12 actions; generation stops by
+    // the rule once it is back level with the arm (one step behind a_6 at most).
+    let chain = &m.predict_chains(&eps[0].obs[6], n, 0.01).unwrap()[0];
+    assert_eq!(chain.stop, StopReason::Rule);
+    assert!(
+        (12..=13).contains(&chain.len()),
+        "chain of {} actions",
+        chain.len()
+    );
+}
+
+#[test]
+fn training_is_deterministic_from_the_seed_and_checkpoints_round_trip() {
+    let eps: Vec<_> = (0..3).map(episode).collect();
+    let mut c1 = cfg(4, 1);
+    c1.net.dropout = 0.1;
+    let a = train(&eps, &c1);
+    let b = train(&eps, &c1);
+    let mut c2 = c1.clone();
+    c2.seed = 2;
+    let c = train(&eps, &c2);
+    assert_eq!(a.params.to_host().unwrap(), b.params.to_host().unwrap());
+    assert_eq!(a.meta.final_loss.to_bits(), b.meta.final_loss.to_bits());
+    assert_ne!(a.params.to_host().unwrap(), c.params.to_host().unwrap());
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().join("model.safetensors");
+    a.save(&w).unwrap();
+    let l = CoaModel::load(&w, &Device::Cpu).unwrap();
+    assert_eq!(l.meta, a.meta);
+    let o = eps[1].obs[3].clone();
+    assert_eq!(
+        a.predict_chains(&o, 18, 0.01).unwrap(),
+        l.predict_chains(&o, 18, 0.01).unwrap()
+    );
+    assert!(a.predict_chains(&o[..5], 18, 0.01).is_err());
+    // The shared action / proprio space holds both.
+    let p = ProprioMap::from_layout(&layout(), 11).unwrap();
+    assert_eq!((p.pos, p.quat, p.gripper), (0, 3, Some(7)));
+}
+
+#[test]
+fn bad_demonstrations_are_errors_naming_the_demo_and_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("model.safetensors");
+    let e = entry::<CoaModel>(POLICY_NAME, "test");
+    let run = |eps: &[TrainEpisode], sets: &[(String, String)]| {
+        let req = TrainRequest {
+            episodes: eps,
+            task: "t",
+            obs_layout: &layout(),
+            dataset_hash: "h",
+            profile: "quick",
+            config_toml: None,
+            sets,
+            seed: 0,
+            out: &out,
+            device: &Device::Cpu,
+        };
+        (e.train)(&req, &mut |_| {})
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    };
+    let cap = vec![("max_chain_len".to_string(), "12".to_string())];
+    let err = run(&[episode(0), episode(1)], &cap);
+    assert!(
+        err.contains("demonstration 0") && err.contains("18 actions"),
+        "{err}"
+    );
+    // Without the last frame as a keyframe a constant-speed demo has none.
+    let mut flat = episode(2);
+    for (t, a) in flat.actions.iter_mut().enumerate() {
+        *a = Action::new([0.01 * t as f32, 0.0, 0.1], QUAT, 0.0);
+    }
+    let no_last = vec![("keypose.include_last".to_string(), "false".to_string())];
+    let err = run(&[episode(0), flat], &no_last);
+    assert!(
+        err.contains("demonstration 1") && err.contains("no keyframe"),
+        "{err}"
+    );
+    assert!(!out.exists() && !out.with_extension("json").exists());
+}
+
+#[test]
+fn the_policy_reports_chain_stop_and_guard_telemetry() {
+    let eps: Vec<_> = (0..2).map(episode).collect();
+    let m = train(&eps, &cfg(3, 0));
+    let mut p = CoaPolicy::new(m, CoaInference::default()).unwrap();
+    p.reset(2, 7).unwrap();
+    let hist = |o: &Vec<f32>| ObsHistory {
+        frames: vec![Observation::new(o.clone())],
+    };
+    for t in 0..3 {
+        let a = p
+            .act(&[hist(&eps[0].obs[t]), hist(&eps[1].obs[t])])
+            .unwrap();
+        assert_eq!(a.len(), 2);
+        for tel in p.telemetry() {
+            let branch = tel.branch.as_deref().unwrap();
+            assert!(branch == "stop_rule" || branch == "stop_cap", "{branch}");
+            let len = tel.values["chain_len"];
+            assert!((1.0..=18.0).contains(&len));
+            for k in [
+                "guard_advances",
+                "ensemble_rows",
+                "keyframe_reset",
+                "inference_ms",
+            ] {
+                assert!(tel.values.contains_key(k), "{k}");
+            }
+        }
+    }
+    assert_eq!(p.chain_cap(), 18);
+}

@@ -1,0 +1,171 @@
+//! Chain-of-Action inference (Zhang et al. 2025, "Inference" and "Execution"): every
+//! control step each slot generates a chain from its current observation (head 0, latent
+//! feedback, dynamic stopping; [`CoaModel::predict_chains`]), and the slot's reverse
+//! temporal ensemble ([`ReverseEnsemble`]) turns it into the one action executed.
+//!
+//! All slots generate in one batched pass; rows leave the batch as their chains stop.
+//! Inference is deterministic (no dropout, no sampling), so the episode seed has nothing to
+//! draw; a slot's state is its ensemble buffer. Telemetry per slot and step: `chain_len`,
+//! the stop reason as the branch (`stop_rule` / `stop_cap`), `guard_advances` (columns the
+//! progress guard skipped), `ensemble_rows`, `keyframe_reset` (1 when the keyframe column
+//! was executed and the segment restarted), `inference_ms` and `batch`.
+
+use std::time::Instant;
+
+use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
+
+use crate::coa::config::CoaInference;
+use crate::coa::ensemble::ReverseEnsemble;
+use crate::coa::model::{CoaModel, StopReason, POLICY_NAME};
+use crate::codec::{decode, ENC_DIM};
+use crate::common::error::{EngineError, Result};
+use crate::common::slots::{SlotState, Slots};
+
+#[derive(Debug)]
+struct Slot {
+    /// `None` until the first step (the width comes from the model).
+    ensemble: Option<ReverseEnsemble>,
+    telemetry: Telemetry,
+}
+
+impl SlotState for Slot {
+    fn fresh(_seed: u64) -> Self {
+        Slot {
+            ensemble: None,
+            telemetry: Telemetry::default(),
+        }
+    }
+    fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+}
+
+/// The CoA policy (implements [`Policy`]).
+#[derive(Debug)]
+pub struct CoaPolicy {
+    model: CoaModel,
+    inference: CoaInference,
+    slots: Slots<Slot>,
+}
+
+impl CoaPolicy {
+    /// Wraps a trained model with inference settings.
+    pub fn new(model: CoaModel, inference: CoaInference) -> Result<Self> {
+        crate::api::InferenceOverrides::check(&inference)?;
+        Ok(CoaPolicy {
+            model,
+            inference,
+            slots: Slots::default(),
+        })
+    }
+
+    /// The inference settings in use.
+    pub fn inference(&self) -> &CoaInference {
+        &self.inference
+    }
+
+    /// The model.
+    pub fn model(&self) -> &CoaModel {
+        &self.model
+    }
+
+    /// The chain cap in use: `max_chain_len` clamped to the trained length (0 = trained).
+    pub fn chain_cap(&self) -> usize {
+        let trained = self.model.meta.tokens.chain_len;
+        match self.inference.max_chain_len {
+            0 => trained,
+            c => c.min(trained),
+        }
+    }
+
+    fn step_batch(&mut self, obs: &[ObsHistory]) -> Result<Vec<Action>> {
+        let obs_dim = self.model.meta.tokens.obs_dim;
+        let mut rows = Vec::with_capacity(obs.len() * obs_dim);
+        for hist in obs {
+            let cur = hist
+                .current()
+                .ok_or_else(|| EngineError::invalid("observation history", "empty", "1+ frames"))?;
+            if cur.state.len() != obs_dim {
+                return Err(EngineError::shape("observation", obs_dim, cur.state.len()));
+            }
+            rows.extend_from_slice(&cur.state);
+        }
+        let t0 = Instant::now();
+        let chains =
+            self.model
+                .predict_chains(&rows, self.chain_cap(), self.inference.stop_threshold)?;
+        let infer_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let width = self.model.meta.tokens.chain_len;
+        let inf = self.inference.clone();
+        let mut actions = Vec::with_capacity(obs.len());
+        for (slot, chain) in self.slots.iter_mut().zip(&chains) {
+            let ens = slot
+                .ensemble
+                .get_or_insert_with(|| ReverseEnsemble::new(width, ENC_DIM));
+            let step = if inf.temporal_ensemble {
+                ens.step(&chain.actions, inf.ensemble_gain, inf.min_progress)
+            } else {
+                ens.step_single(&chain.actions, inf.min_progress)
+            }
+            .ok_or_else(|| {
+                EngineError::shape("CoA chain", format!("1..={width} actions"), chain.len())
+            })?;
+            let mut a = step.action.clone();
+            self.model.meta.act_norm.unnormalize_slice(&mut a)?;
+            let action = decode(&a)
+                .map_err(|e| EngineError::invalid("CoA action", e, "a decodable action"))?;
+            let mut t = Telemetry {
+                branch: Some(
+                    match chain.stop {
+                        StopReason::Rule => "stop_rule",
+                        StopReason::Cap => "stop_cap",
+                    }
+                    .to_string(),
+                ),
+                ..Default::default()
+            };
+            for (k, v) in [
+                ("chain_len", chain.len() as f64),
+                ("guard_advances", step.advances as f64),
+                ("ensemble_rows", step.rows as f64),
+                ("keyframe_reset", f64::from(u8::from(step.keyframe))),
+                ("inference_ms", infer_ms),
+                ("batch", obs.len() as f64),
+            ] {
+                t.values.insert(k.to_string(), v);
+            }
+            slot.telemetry = t;
+            actions.push(action);
+        }
+        Ok(actions)
+    }
+}
+
+impl Policy for CoaPolicy {
+    fn name(&self) -> &str {
+        POLICY_NAME
+    }
+
+    fn n_obs_steps(&self) -> usize {
+        1
+    }
+
+    fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
+        self.slots.reset(n_envs, seed);
+        Ok(())
+    }
+
+    fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
+        self.slots.reset_slot(slot, seed)
+    }
+
+    fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
+        self.slots.check_batch(POLICY_NAME, obs.len())?;
+        self.step_batch(obs)
+            .map_err(|e| e.into_policy_error(POLICY_NAME))
+    }
+
+    fn telemetry(&self) -> Vec<Telemetry> {
+        self.slots.telemetry()
+    }
+}

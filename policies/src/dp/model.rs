@@ -1,0 +1,202 @@
+//! The trained DP model: its checkpoint metadata, training on sliding-window samples with
+//! the shared DDPM objective ([`CondModel`]), checkpoint save / load, and its
+//! [`RegisteredModel`] implementation (the registry's train / load entries).
+
+use std::path::Path;
+
+use candle_core::Device;
+use serde::{Deserialize, Serialize};
+
+use segbench_core::traj::{extract_waypoints_for_demo, relabel_to_waypoints, AweConfig};
+use segbench_core::ObsLayout;
+
+use crate::api::{RegisteredModel, TrainRequest};
+use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
+use crate::common::error::{EngineError, Result};
+use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
+use crate::dp::config::{DpConfig, DpInference};
+use crate::dp::policy::DpPolicy;
+use crate::dp::samples::build_dp_samples;
+use crate::samples::{EefFields, TrainEpisode};
+
+/// Registry name of the policy (also the checkpoint's `policy` field).
+pub const POLICY_NAME: &str = "dp";
+
+/// What a DP checkpoint's sidecar carries besides the engine's fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DpMeta {
+    /// Always [`POLICY_NAME`].
+    pub policy: String,
+    /// Task id the demos came from.
+    pub task: String,
+    /// Resolved configuration.
+    pub config: DpConfig,
+    /// Network / normalizer spec.
+    pub model: CondModelSpec,
+    /// Observation layout of the task.
+    pub obs_layout: ObsLayout,
+    /// SHA-256 of the demo file.
+    pub dataset_hash: String,
+    /// Training samples used.
+    pub train_samples: usize,
+    /// Optimisation steps run.
+    pub train_steps: u64,
+    /// Mean loss over the last reporting window.
+    pub final_loss: f32,
+}
+
+/// A trained DP model.
+#[derive(Debug)]
+pub struct DpModel {
+    /// Sidecar metadata.
+    pub meta: DpMeta,
+    /// The diffusion model.
+    pub model: CondModel,
+}
+
+/// Trains DP on `episodes`.
+pub fn train_dp(
+    episodes: &[TrainEpisode],
+    cfg: &DpConfig,
+    task: &str,
+    obs_layout: &ObsLayout,
+    dataset_hash: &str,
+    device: &Device,
+    progress: &mut dyn FnMut(TrainProgress),
+) -> Result<DpModel> {
+    cfg.validate()?;
+    let relabelled;
+    let episodes = match &cfg.awe {
+        Some(awe) => {
+            relabelled = relabel_with_awe(episodes, obs_layout, awe)?;
+            &relabelled[..]
+        }
+        None => episodes,
+    };
+    let samples = build_dp_samples(episodes, cfg.n_obs_steps, cfg.horizon)
+        .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for DP"))?;
+    let steps = cfg.total_steps(samples.n);
+    let mut last_loss = f32::NAN;
+    let model = CondModel::train(
+        &samples,
+        &cfg.net,
+        &cfg.diffusion,
+        &cfg.train,
+        &cfg.normalizer,
+        cfg.batch_size,
+        steps,
+        device,
+        &mut |p| {
+            last_loss = p.mean_loss;
+            progress(p)
+        },
+    )?;
+    let meta = DpMeta {
+        policy: POLICY_NAME.to_string(),
+        task: task.to_string(),
+        config: cfg.clone(),
+        model: model.spec.clone(),
+        obs_layout: obs_layout.clone(),
+        dataset_hash: dataset_hash.to_string(),
+        train_samples: samples.n,
+        train_steps: steps,
+        final_loss: last_loss,
+    };
+    Ok(DpModel { meta, model })
+}
+
+impl DpModel {
+    /// Saves weights and sidecar atomically at `weights` (`.safetensors`; sidecar `.json`).
+    pub fn save(&self, weights: &Path) -> Result<()> {
+        save_checkpoint(weights, &self.model.params, &self.meta)
+    }
+
+    /// Loads a DP checkpoint; a checkpoint of another policy is an error naming it.
+    pub fn load(weights: &Path, device: &Device) -> Result<Self> {
+        let meta: DpMeta = load_sidecar(weights, POLICY_NAME)?;
+        meta.config.validate()?;
+        let model = CondModel::build(meta.model.clone(), device)?;
+        load_checkpoint(weights, &model.params)?;
+        Ok(DpModel { meta, model })
+    }
+}
+
+/// DP+AWE's training targets: each demo's actions relabelled with the absolute action of the
+/// next AWE waypoint after each step (waypoints of the observed end-effector path, shifted
+/// by one as the authors do; the last frame keeps its own action).
+pub fn relabel_with_awe(
+    episodes: &[TrainEpisode],
+    obs_layout: &ObsLayout,
+    awe: &AweConfig,
+) -> Result<Vec<TrainEpisode>> {
+    let eef = EefFields::from_layout(obs_layout)
+        .map_err(|e| EngineError::invalid("DP+AWE observations", e, "end-effector fields"))?;
+    episodes
+        .iter()
+        .enumerate()
+        .map(|(i, ep)| {
+            let (pos, quat) = eef.poses(ep).map_err(|e| {
+                EngineError::invalid(format!("demo {i}"), e, "an episode usable by AWE")
+            })?;
+            let w = extract_waypoints_for_demo(i, &ep.actions, &pos, &quat, awe)?;
+            Ok(TrainEpisode {
+                obs: ep.obs.clone(),
+                actions: relabel_to_waypoints(&ep.actions, &w)?,
+            })
+        })
+        .collect()
+}
+
+impl RegisteredModel for DpModel {
+    type Config = DpConfig;
+    type Inference = DpInference;
+    type Runtime = DpPolicy;
+
+    fn train(
+        req: &TrainRequest,
+        cfg: &DpConfig,
+        progress: &mut dyn FnMut(TrainProgress),
+    ) -> Result<(Self, Vec<(usize, f32)>)> {
+        let model = train_dp(
+            req.episodes,
+            cfg,
+            req.task,
+            req.obs_layout,
+            req.dataset_hash,
+            req.device,
+            progress,
+        )?;
+        Ok((model, Vec::new()))
+    }
+    fn save(&self, weights: &Path) -> Result<()> {
+        DpModel::save(self, weights)
+    }
+    fn load(weights: &Path, device: &Device) -> Result<Self> {
+        DpModel::load(weights, device)
+    }
+    fn summary(&self) -> serde_json::Value {
+        serde_json::json!({
+            "policy": POLICY_NAME,
+            "train_samples": self.meta.train_samples,
+            "train_steps": self.meta.train_steps,
+            "final_loss": self.meta.final_loss,
+            "params": self.model.params.num_elements(),
+        })
+    }
+    fn train_samples(&self) -> usize {
+        self.meta.train_samples
+    }
+    fn param_count(&self) -> usize {
+        self.model.params.num_elements()
+    }
+    fn stored_inference(&self) -> &DpInference {
+        &self.meta.config.inference
+    }
+    fn config_inference(cfg: &DpConfig) -> &DpInference {
+        &cfg.inference
+    }
+    fn into_runtime(self, inference: DpInference) -> Result<DpPolicy> {
+        DpPolicy::new(self, inference)
+    }
+}
