@@ -31,4 +31,20 @@ pub enum HarnessError {
     /// Core data errors.
     #[error(transparent)]
     Core(#[from] segbench_core::CoreError),
+    /// Dataset errors (reading, writing, importing robomimic files).
+    #[error(transparent)]
+    Data(#[from] segbench_data::DataError),
+}
+
+/// Converts a policy-engine error into a harness error naming the policy.
+pub fn policy_err(policy: &str, e: segbench_policies::EngineError) -> HarnessError {
+    HarnessError::Policy(e.into_policy_error(policy))
+}
+
+/// A closure turning an I/O error on `path` into [`HarnessError::Io`].
+pub fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> HarnessError + '_ {
+    move |source| HarnessError::Io {
+        path: path.display().to_string(),
+        source,
+    }
 }

@@ -1,23 +1,23 @@
 //! segbench harness library: collection, training, evaluation, sweeps, tables, plots, benches.
 //!
-//! The `segbench` binary is a thin clap front end over these modules; end-to-end tests in
-//! `tests/` call them directly.
+//! Each subcommand is one module of [`cmd`]; the `segbench` binary is a thin clap front end
+//! that dispatches to them. Their shared machinery: [`rollout`] (lockstep evaluation),
+//! [`sweep`] (job graph and resumable runner), [`regress`] (the CI regression check),
+//! [`bench`](mod@bench) (measurements), [`results`] (the results layout and the typed
+//! results files, the only way the harness reads them) and [`checkpoint`] (a trained
+//! model's sidecar, read once). End-to-end tests call these modules directly.
 
 pub mod atomic;
-pub mod error;
-pub mod rollout;
-pub mod stats;
-
-pub use error::HarnessError;
 pub mod bench;
-pub mod collect;
-pub mod eval_cmd;
+pub mod checkpoint;
+pub mod cmd;
+pub mod error;
 pub mod machine;
-pub mod plot;
 pub mod progress;
 pub mod regress;
-pub mod robomimic_import;
+pub mod results;
+pub mod rollout;
+pub mod stats;
 pub mod sweep;
-pub mod table;
-pub mod tasks_cmd;
-pub mod train_cmd;
+
+pub use error::HarnessError;

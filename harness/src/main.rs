@@ -1,14 +1,16 @@
-//! The `segbench` command-line tool: a thin clap front end over the harness library.
-//!
-//! Only this binary uses `anyhow`; library errors are typed. Compute is single-threaded by
-//! default (`--threads`), because spinning thread pools collapse on these 2-vCPU machines.
+//! The `segbench` command-line tool: the clap definition of every subcommand and the
+//! dispatch to its module in [`segbench::cmd`]. Only this binary uses `anyhow`; library
+//! errors are typed. Compute is single-threaded by default (`--threads`), because spinning
+//! thread pools collapse on these 2-vCPU machines.
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use mimalloc::MiMalloc;
-use segbench::progress;
+use segbench::cmd;
+use segbench::rollout::RolloutConfig;
+use segbench_policies::api::parse_sets;
 
 #[global_allocator]
 static GLOBAL: MiMalloc = MiMalloc;
@@ -160,20 +162,45 @@ enum Cmd {
     },
     /// Run a sweep and check its success rates against a committed reference CSV (fails on a
     /// significant drop); `--update` rewrites the reference.
-    Regress(segbench::regress::RegressArgs),
+    Regress(segbench::cmd::regress::RegressArgs),
     /// List registered policies.
     Policies,
+    /// Print each demo's keyposes (segment ends) under PerAct's rule or AWE's waypoint
+    /// selection, and the keypose:frame ratio.
+    Keyposes {
+        /// Demo file (segbench's own or a robomimic low-dim dataset).
+        #[arg(long, visible_alias = "demos")]
+        dataset: PathBuf,
+        /// `peract` (SegDiff's default) or `awe`.
+        #[arg(long, default_value = "peract")]
+        method: String,
+        /// AWE error budget in metres + radians (the authors' RoboMimic value 0.005).
+        #[arg(long, default_value_t = 0.005)]
+        eps: f64,
+        /// AWE selection: `dp` (exact, the authors' default) or `greedy`.
+        #[arg(long, default_value = "dp")]
+        selection: String,
+        /// Only the first N demos.
+        #[arg(long)]
+        max_demos: Option<usize>,
+        /// Also draw one demo's path with both methods' keyposes into this PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// The demo --plot draws.
+        #[arg(long, default_value_t = 0)]
+        demo: usize,
+    },
     /// Measure performance (benchmarks, not tests): env steps/s, policy training samples/s
     /// and per-control-step latency, against a PyTorch reference when one is installed.
-    Bench(segbench::bench::cli::BenchArgs),
+    Bench(segbench::cmd::bench::BenchArgs),
 }
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    segbench_policies::set_compute_threads(cli.threads.max(1))
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let threads = cli.threads.max(1);
+    segbench_policies::set_compute_threads(threads).map_err(|e| anyhow::anyhow!("{e}"))?;
     rayon::ThreadPoolBuilder::new()
-        .num_threads(cli.threads.max(1))
+        .num_threads(threads)
         .build_global()
         .context("configuring the thread pool")?;
     match cli.cmd {
@@ -181,23 +208,12 @@ fn main() -> Result<()> {
             check_experts,
             seeds,
             task,
-        } => cmd_tasks(check_experts, seeds, task),
+        } => cmd::tasks::run(check_experts, seeds, task.as_deref())?,
         Cmd::Collect {
             task,
             episodes,
             out,
-        } => {
-            let report = segbench::collect::collect(&task, episodes, &out, true)?;
-            println!(
-                "wrote {} demos ({} attempts, {} failed) of {} to {}",
-                report.kept,
-                report.attempts,
-                report.attempts - report.kept,
-                report.task,
-                out.display()
-            );
-            Ok(())
-        }
+        } => cmd::collect::run(&task, episodes, &out)?,
         Cmd::Train {
             policy,
             task,
@@ -209,33 +225,18 @@ fn main() -> Result<()> {
             sets,
             out,
             dump_recon,
-        } => {
-            let job = segbench::train_cmd::TrainJob {
-                policy,
-                task,
-                demos,
-                max_demos,
-                profile,
-                config,
-                sets: segbench_policies::registry::parse_sets(&sets)?,
-                seed,
-                out: out.clone(),
-                dump_recon,
-            };
-            let bar = progress::bar(1, &format!("train {}", job.policy));
-            let info = segbench::train_cmd::train(&job, &mut |p| {
-                bar.set_length(p.total);
-                bar.set_position(p.step);
-                bar.set_message(format!("train {} loss {:.4}", job.policy, p.mean_loss));
-            })?;
-            bar.finish_and_clear();
-            println!("{}", serde_json::to_string_pretty(&info["summary"])?);
-            println!(
-                "wrote {}",
-                segbench::train_cmd::weights_path(&out).display()
-            );
-            Ok(())
-        }
+        } => cmd::train::run(&cmd::train::TrainJob {
+            policy,
+            task,
+            demos,
+            max_demos,
+            profile,
+            config,
+            sets: parse_sets(&sets)?,
+            seed,
+            out,
+            dump_recon,
+        })?,
         Cmd::Eval {
             checkpoint,
             task,
@@ -249,55 +250,20 @@ fn main() -> Result<()> {
             n_envs,
             out,
         } => {
-            let mut overrides = segbench_policies::registry::parse_sets(&sets)?;
-            let mut push = |k: &str, v: Option<String>| {
-                if let Some(v) = v {
-                    overrides.push((k.to_string(), v));
-                }
+            let overrides = cmd::eval::EvalOverrides {
+                mode,
+                eta,
+                delta,
+                inversion_steps,
+                sampling_steps,
+                sets: parse_sets(&sets)?,
             };
-            push("mode", mode);
-            push("eta", eta.map(|v| v.to_string()));
-            push("delta", delta);
-            push("inversion_steps", inversion_steps.map(|v| v.to_string()));
-            push("sampling_steps", sampling_steps.map(|v| v.to_string()));
-            let weights = segbench::eval_cmd::resolve_checkpoint(&checkpoint);
-            let out = out.unwrap_or_else(|| {
-                weights
-                    .parent()
-                    .map(|p| p.join("eval_info.json"))
-                    .unwrap_or_else(|| PathBuf::from("eval_info.json"))
-            });
-            let job = segbench::eval_cmd::EvalJob {
-                checkpoint,
-                task,
-                overrides,
-                rollout: segbench::rollout::RolloutConfig {
-                    episodes,
-                    n_envs,
-                    ..Default::default()
-                },
-                out: Some(out.clone()),
+            let rollout = RolloutConfig {
+                episodes,
+                n_envs,
+                ..Default::default()
             };
-            let bar = progress::bar(episodes as u64, "eval");
-            let (mut ok, mut done) = (0usize, 0usize);
-            let info = segbench::eval_cmd::eval(&job, &mut |r| {
-                done += 1;
-                ok += usize::from(r.success);
-                bar.set_message(format!("eval success {ok}/{done}"));
-                bar.inc(1);
-            })?;
-            bar.finish_and_clear();
-            let agg = &info["aggregated"];
-            println!(
-                "{} on {}: success {:.1}% over {} episodes ({:.1} ms/step policy latency)",
-                info["policy"].as_str().unwrap_or("?"),
-                info["task"].as_str().unwrap_or("?"),
-                agg["pc_success"].as_f64().unwrap_or(0.0),
-                agg["n_episodes"],
-                agg["mean_latency_ms"].as_f64().unwrap_or(0.0)
-            );
-            println!("wrote {}", out.display());
-            Ok(())
+            cmd::eval::run(checkpoint, task, overrides, rollout, out)?
         }
         Cmd::Sweep {
             config,
@@ -305,97 +271,33 @@ fn main() -> Result<()> {
             shard,
             dry_run,
             replace_stale,
-        } => Ok(segbench::sweep::cli::sweep(
-            &config,
-            out,
-            shard.as_deref(),
-            dry_run,
-            replace_stale,
-        )?),
-        Cmd::Table { dir } => Ok(segbench::sweep::cli::table(&dir)?),
+        } => cmd::sweep::run(&config, out, shard.as_deref(), dry_run, replace_stale)?,
+        Cmd::Table { dir } => cmd::table::run(&dir)?,
         Cmd::Plot {
             dir,
             extra_x,
             recon_variant,
-        } => Ok(segbench::sweep::cli::plot(
-            &dir,
-            &extra_x,
-            recon_variant.as_deref(),
-        )?),
-        Cmd::Regress(args) => Ok(segbench::regress::cli(&args, cli.threads.max(1))?),
-        Cmd::Policies => {
-            for p in segbench_policies::registry::POLICIES {
-                println!("{:10} {}", p.name, p.about);
-            }
-            Ok(())
-        }
-        Cmd::Bench(args) => Ok(segbench::bench::cli::run(&args, cli.threads.max(1))?),
-    }
-}
-
-fn cmd_tasks(check_experts: bool, seeds: u64, task: Option<String>) -> Result<()> {
-    use segbench_envs::registry::{Backend, TASKS};
-    let selected: Vec<String> = match &task {
-        Some(list) => list.split(',').map(|s| s.trim().to_string()).collect(),
-        None => TASKS
-            .iter()
-            .filter(|t| t.backend == Backend::Native || !check_experts)
-            .map(|t| t.id.to_string())
-            .collect(),
-    };
-    if !check_experts {
-        println!("| task | backend | horizon | obs dim | keyposes (expert, seed 0) |");
-        println!("|---|---|---:|---:|---:|");
-        for r in segbench::tasks_cmd::task_rows() {
-            if task.is_some() && !selected.iter().any(|s| r.id.starts_with(s.as_str())) {
-                continue;
-            }
-            let opt = |v: Option<usize>| v.map_or("-".to_string(), |v| v.to_string());
-            println!(
-                "| {} | {} | {} | {} | {} |{}",
-                r.id,
-                r.backend,
-                r.max_steps,
-                opt(r.obs_dim),
-                opt(r.keyposes),
-                r.note.map(|n| format!(" {n}")).unwrap_or_default()
-            );
-        }
-        return Ok(());
-    }
-    let mut results = Vec::new();
-    for id in &selected {
-        let bar = progress::bar(seeds, &format!("expert {id}"));
-        let mut ok = 0u64;
-        let mut done = 0u64;
-        let check = segbench::tasks_cmd::check_expert(id, seeds, &mut |s| {
-            done += 1;
-            ok += u64::from(s);
-            bar.set_message(format!("expert {id} {ok}/{done}"));
-            bar.inc(1);
-        })?;
-        bar.finish_and_clear();
-        results.push(check);
-    }
-    println!("| task | expert success | episodes | mean steps | steps/s |");
-    println!("|---|---:|---:|---:|---:|");
-    let mut below = Vec::new();
-    for c in &results {
-        let rate = c.successes as f64 / c.episodes.max(1) as f64;
-        if rate < 0.95 {
-            below.push(c.id.clone());
-        }
-        println!(
-            "| {} | {:.1}% | {} | {:.1} | {:.0} |",
-            c.id,
-            100.0 * rate,
-            c.episodes,
-            c.mean_steps,
-            c.steps_per_s
-        );
-    }
-    if !below.is_empty() {
-        bail!("experts below 95% success: {}", below.join(", "));
+        } => cmd::plot::run(&dir, &extra_x, recon_variant.as_deref())?,
+        Cmd::Regress(args) => cmd::regress::run(&args, threads)?,
+        Cmd::Policies => cmd::policies::run(),
+        Cmd::Keyposes {
+            dataset,
+            method,
+            eps,
+            selection,
+            max_demos,
+            plot,
+            demo,
+        } => cmd::keyposes::run(&cmd::keyposes::KeyposeJob {
+            dataset,
+            method: cmd::keyposes::parse_method(&method)?,
+            eps,
+            selection: cmd::keyposes::parse_selection(&selection)?,
+            max_demos,
+            plot,
+            plot_demo: demo,
+        })?,
+        Cmd::Bench(args) => cmd::bench::run(&args, threads)?,
     }
     Ok(())
 }

@@ -24,6 +24,14 @@ fn tiny() -> PolicyBenchConfig {
     }
 }
 
+/// `<policy>/quick` for every registered policy, in registry order.
+fn registered_cases() -> Vec<String> {
+    segbench_policies::registry::policy_names()
+        .iter()
+        .map(|p| format!("{p}/quick"))
+        .collect()
+}
+
 /// The tiny run, shared by the tests of this file.
 fn bench() -> &'static PolicyBench {
     static RUN: OnceLock<PolicyBench> = OnceLock::new();
@@ -34,8 +42,9 @@ fn bench() -> &'static PolicyBench {
             Ok(())
         })
         .expect("tiny policy bench");
-        // Each case is handed over once, in order, as soon as it is measured.
-        assert_eq!(seen, ["segdiff/quick", "dp/quick", "act/quick"]);
+        // Each case is handed over once, in order, as soon as it is measured: every
+        // registered policy, with no bench edits for a new one.
+        assert_eq!(seen, registered_cases());
         b
     })
 }
@@ -43,8 +52,8 @@ fn bench() -> &'static PolicyBench {
 #[test]
 fn every_policy_variant_and_batch_has_a_row() {
     let b = bench();
-    let ids: Vec<&str> = b.cases.iter().map(|c| c.id.as_str()).collect();
-    assert_eq!(ids, ["segdiff/quick", "dp/quick", "act/quick"]);
+    let ids: Vec<String> = b.cases.iter().map(|c| c.id.clone()).collect();
+    assert_eq!(ids, registered_cases());
     for case in &b.cases {
         let vs = variants(&case.policy, &case.size).unwrap();
         let got: Vec<(String, usize)> = case
@@ -152,6 +161,7 @@ fn torch_json(b: &PolicyBench, latency_ms: f64, samples_per_s: f64) -> serde_jso
     let cases: Vec<serde_json::Value> = b
         .cases
         .iter()
+        .filter(|c| c.torch_spec.is_some())
         .map(|c| {
             let mut inference = Vec::new();
             for r in &c.inference {
@@ -188,6 +198,7 @@ fn ratios_come_from_the_given_results() {
     let (lat, sps) = (1e9, 1e12);
     let c = compare(b, &parse(&torch_json(b, lat, sps)));
     assert!(c.warnings.is_empty(), "{:?}", c.warnings);
+    // SegDiff, DP and ACT have a PyTorch reference; policies without one get no ratios.
     assert_eq!(c.cases.len(), 3);
     for k in &c.cases {
         assert!(k.params_match);
@@ -302,7 +313,10 @@ fn markdown_has_every_row_and_says_when_there_is_no_reference() {
     // The JSON form round-trips.
     let j = serde_json::to_string(&report).unwrap();
     let back: BenchReport = serde_json::from_str(&j).unwrap();
-    assert_eq!(back.policies.as_ref().unwrap().cases.len(), 3);
+    assert_eq!(
+        back.policies.as_ref().unwrap().cases.len(),
+        segbench_policies::registry::POLICIES.len()
+    );
 }
 
 #[test]

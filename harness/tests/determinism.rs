@@ -109,8 +109,8 @@ fn two_runs_of_a_sweep_give_identical_tables_results_and_models() {
     assert!(run.status.success(), "{}", text(&run));
 
     // The tables, byte for byte.
-    let (table, res) = segbench::table::write_tables(&a).unwrap();
-    segbench::table::write_tables(&b).unwrap();
+    let (table, res) = segbench::cmd::table::write_tables(&a).unwrap();
+    segbench::cmd::table::write_tables(&b).unwrap();
     assert_eq!(res.records.len(), 4);
     assert_eq!(
         table
@@ -120,7 +120,7 @@ fn two_runs_of_a_sweep_give_identical_tables_results_and_models() {
             .collect::<Vec<_>>(),
         ["SegDiff", "RAND", "DP (w/ TE)", "DP (w/o TE)"]
     );
-    for f in segbench::table::TABLE_FILES {
+    for f in segbench::results::TABLE_FILES {
         let (ta, tb) = (
             std::fs::read_to_string(a.join(f)).unwrap(),
             std::fs::read_to_string(b.join(f)).unwrap(),

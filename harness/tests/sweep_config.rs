@@ -5,7 +5,8 @@
 use std::collections::BTreeSet;
 
 use segbench::sweep::config::parse;
-use segbench::sweep::graph::{collect_key, expand, JobGraph};
+use segbench::sweep::graph::{expand, JobGraph};
+use segbench::sweep::keys::collect_key;
 use segbench::sweep::shard::Shard;
 
 const BASE: &str = r#"
@@ -83,7 +84,21 @@ fn malformed_sweeps_name_the_field() {
     let e = error_with("[[variant]]\nlabel = \"a\"\ntrain_sets = { intrp_len = 10 }\n");
     assert!(e.contains("variant `a`") && e.contains("intrp_len"), "{e}");
     let e = error_with("[[variant]]\nlabel = \"b\"\neval_sets = { etaa = 0.5 }\n");
-    assert!(e.contains("eval_sets.etaa") && e.contains("eta"), "{e}");
+    assert!(
+        e.contains("eval_sets of variant `b`") && e.contains("etaa") && e.contains("`eta`"),
+        "{e}"
+    );
+    // Bad inference values fail before any compute, as does an inference key under
+    // train_sets (it would retrain for nothing).
+    let e = error_with("[[variant]]\nlabel = \"b\"\neval_sets = { mode = \"bogus\" }\n");
+    assert!(e.contains("bogus") && e.contains("dte"), "{e}");
+    let e = error_with("[[variant]]\nlabel = \"b\"\neval_sets = { eta = 7 }\n");
+    assert!(e.contains("eta") && e.contains("[0, 1]"), "{e}");
+    let e = error_with("[[variant]]\nlabel = \"b\"\ntrain_sets = { eta = 0.5 }\n");
+    assert!(
+        e.contains("train_sets.eta") && e.contains("eval_sets"),
+        "{e}"
+    );
     // A value of the wrong type for the policy's field.
     let e = error_with("[[variant]]\nlabel = \"c\"\ntrain_grid = { interp_len = [\"long\"] }\n");
     assert!(e.contains("variant `c`"), "{e}");

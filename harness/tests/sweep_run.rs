@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
+use segbench::cmd::plot::{default_curves, plot_sweep};
+use segbench::results::{read_result, EvalInfo, TrainInfo};
 use segbench::sweep::config::parse;
 use segbench::sweep::graph::expand;
 use segbench::sweep::run::{run_sweep, RunOptions};
@@ -61,14 +63,8 @@ fn outcomes(root: &Path) -> BTreeMap<PathBuf, Vec<bool>> {
     files_named(root, "eval_info.json")
         .into_iter()
         .map(|p| {
-            let j: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
-            let s = j["per_episode"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|e| e["success"].as_bool().unwrap())
-                .collect();
+            let info: EvalInfo = read_result(&p).unwrap();
+            let s = info.per_episode.iter().map(|e| e.success).collect();
             (p.strip_prefix(root).unwrap().to_path_buf(), s)
         })
         .collect()
@@ -163,9 +159,8 @@ fn killed_sweep_resumes_without_redoing_finished_jobs() {
     );
     // What the killed process had published was complete.
     for p in &evals_before {
-        let j: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
-        assert!(j["sweep_job"]["eval_key"].is_string(), "{}", p.display());
+        let info: EvalInfo = read_result(p).unwrap();
+        assert!(info.sweep_job.is_some(), "{}", p.display());
     }
 }
 
@@ -227,7 +222,7 @@ fn rerun_skips_shards_split_and_results_are_deterministic() {
     assert!(outcomes(&a).values().all(|v| v.len() == 3));
 
     // The table and the plots come out of the real results tree.
-    let (table, res) = segbench::table::write_tables(&a).unwrap();
+    let (table, res) = segbench::cmd::table::write_tables(&a).unwrap();
     assert_eq!(res.records.len(), 6);
     assert_eq!(
         table
@@ -241,10 +236,10 @@ fn rerun_skips_shards_split_and_results_are_deterministic() {
         let c = r.cells[0].as_ref().unwrap();
         assert_eq!((c.per_seed.len(), c.episodes), (2, 6));
     }
-    for f in segbench::table::TABLE_FILES {
+    for f in segbench::results::TABLE_FILES {
         assert!(a.join(f).is_file(), "{f}");
     }
-    let report = segbench::plot::plot_sweep(&a, &segbench::plot::default_curves(), None).unwrap();
+    let report = plot_sweep(&a, &default_curves(), None).unwrap();
     let names: Vec<String> = report
         .written
         .iter()
@@ -310,10 +305,9 @@ fn existing_datasets_replace_collection_and_are_keyed_by_content() {
     let infos = files_named(&out, "train_info.json");
     assert_eq!(infos.len(), 2);
     for p in &infos {
-        let j: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
-        assert_eq!(j["num_demos"], 3, "{}", p.display());
-        assert_eq!(j["demos"], four.to_str().unwrap());
+        let info: TrainInfo = read_result(p).unwrap();
+        assert_eq!(info.num_demos, 3, "{}", p.display());
+        assert_eq!(info.demos, four.to_str().unwrap());
     }
     assert_eq!(outcomes(&out).len(), 3);
 

@@ -2,10 +2,54 @@
 //! checked against values computed by hand (mean, sample std, Wilson interval, bootstrap
 //! over tasks), and the curve series and figures come from the expected evaluations.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
-use segbench::plot::{curves, default_curves, plot_sweep};
-use segbench::table::{build_table, load_results, write_tables};
+use segbench::cmd::plot::{curves, default_curves, plot_sweep};
+use segbench::cmd::table::{build_table, write_tables};
+use segbench::results::{
+    load_results, write_plan, write_result, Aggregated, EvalInfo, ResolvedConfig, SweepJob,
+    EVAL_INFO, RESOLVED_CONFIG,
+};
+use segbench::rollout::RolloutConfig;
+use segbench::sweep::{JobGraph, Variant};
+use segbench_core::EpisodeRecord;
+
+fn map(pairs: &[(&str, &str)]) -> BTreeMap<String, String> {
+    pairs
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
+}
+
+/// An evaluation of `episodes` episodes, the first `successes` of them successful.
+fn eval_info(task: &str, successes: usize, episodes: usize, job: Option<SweepJob>) -> EvalInfo {
+    let per_episode: Vec<EpisodeRecord> = (0..episodes)
+        .map(|i| EpisodeRecord {
+            seed: 100_000 + i as u64,
+            success: i < successes,
+            steps: 10,
+            ..Default::default()
+        })
+        .collect();
+    EvalInfo {
+        task: task.into(),
+        policy: "segdiff".into(),
+        checkpoint: "model.safetensors".into(),
+        overrides: job
+            .as_ref()
+            .map(|j| j.eval_sets.clone())
+            .unwrap_or_default(),
+        rollout: RolloutConfig {
+            episodes,
+            n_envs: episodes,
+            ..Default::default()
+        },
+        aggregated: Aggregated::of(&per_episode, 0.0),
+        per_episode,
+        sweep_job: job,
+    }
+}
 
 /// Writes an eval_info.json (with its resolved_config.json) as a sweep would.
 #[allow(clippy::too_many_arguments)]
@@ -18,42 +62,81 @@ fn write_eval(
     seed: u64,
     successes: usize,
     episodes: usize,
-    eval_sets: serde_json::Value,
+    eval_sets: &[(&str, &str)],
     interp_len: usize,
 ) {
-    let dir = root
-        .join(task)
+    let job_dir = Path::new(task)
         .join(variant.replace(' ', "_"))
         .join(format!("demos{n_demos}"))
         .join(format!("seed{seed}"));
-    std::fs::create_dir_all(&dir).unwrap();
-    let per_episode: Vec<serde_json::Value> = (0..episodes)
-        .map(|i| serde_json::json!({"seed": 100000 + i, "success": i < successes, "steps": 10}))
-        .collect();
+    let dir = root.join(&job_dir);
     // A non-default L is a training override, as in a real sweep.
+    let l = interp_len.to_string();
     let train_sets = if interp_len == 25 {
-        serde_json::json!({})
+        map(&[])
     } else {
-        serde_json::json!({"interp_len": interp_len.to_string()})
+        map(&[("interp_len", &l)])
     };
-    let job = serde_json::json!({
-        "sweep": "t", "variant": variant, "variant_index": index, "task": task,
-        "n_demos": n_demos, "seed": seed, "policy": "segdiff", "profile": "quick",
-        "train_sets": train_sets, "eval_sets": eval_sets, "eval_key": format!("{variant}{task}{seed}"),
-        "train_key": "k", "collect_key": "c", "train_dir": format!("train/{task}{seed}"),
-    });
-    let info = serde_json::json!({
-        "task": task,
-        "per_episode": per_episode,
-        "aggregated": {"success_rate": successes as f64 / episodes as f64, "n_episodes": episodes},
-        "sweep_job": job,
-    });
-    std::fs::write(dir.join("eval_info.json"), info.to_string()).unwrap();
-    let resolved = serde_json::json!({
-        "sweep_job": job,
-        "train_config": {"interp_len": interp_len, "inference": {"eta": 0.25, "mode": "dte"}},
-    });
-    std::fs::write(dir.join("resolved_config.json"), resolved.to_string()).unwrap();
+    let job = SweepJob {
+        sweep: "t".into(),
+        variant: variant.into(),
+        variant_index: index,
+        task: task.into(),
+        n_demos,
+        seed,
+        policy: "segdiff".into(),
+        profile: "quick".into(),
+        train_sets,
+        eval_sets: map(eval_sets),
+        eval_key: format!("{variant}{task}{seed}"),
+        train_key: "k".into(),
+        collect_key: "c".into(),
+        job_dir: job_dir.display().to_string(),
+        train_dir: format!("train/{task}{seed}"),
+    };
+    let info = eval_info(task, successes, episodes, Some(job.clone()));
+    let resolved = ResolvedConfig {
+        overrides: job.eval_sets.clone(),
+        sweep_job: job,
+        train_config: serde_json::json!({
+            "interp_len": interp_len,
+            "inference": {"eta": 0.25, "mode": "dte"},
+        }),
+        rollout: info.rollout.clone(),
+    };
+    write_result(&dir.join(RESOLVED_CONFIG), &resolved).unwrap();
+    write_result(&dir.join(EVAL_INFO), &info).unwrap();
+}
+
+/// A plan giving the column (task) and row (variant) order.
+fn write_order(root: &Path, tasks: &[&str], labels: &[&str]) {
+    let variants = labels
+        .iter()
+        .enumerate()
+        .map(|(index, l)| Variant {
+            index,
+            label: l.to_string(),
+            slug: l.replace(' ', "_"),
+            policy: "segdiff".into(),
+            profile: "quick".into(),
+            train_sets: vec![],
+            eval_sets: vec![],
+            tasks: tasks.iter().map(|t| t.to_string()).collect(),
+            demos: vec![50],
+            seeds: vec![0, 1],
+        })
+        .collect();
+    let plan = JobGraph {
+        name: "t".into(),
+        description: String::new(),
+        tasks: tasks.iter().map(|t| t.to_string()).collect(),
+        rollout: RolloutConfig::default(),
+        variants,
+        collects: vec![],
+        trains: vec![],
+        evals: vec![],
+    };
+    write_plan(root, &plan).unwrap();
 }
 
 const A: &str = "reach_target-v0";
@@ -67,28 +150,17 @@ fn close(a: f64, b: f64) -> bool {
 fn table_matches_hand_computed_numbers() {
     let dir = tempfile::tempdir().unwrap();
     let r = dir.path();
-    let none = serde_json::json!({});
-    let rand = serde_json::json!({"mode": "rand"});
+    let none: &[(&str, &str)] = &[];
+    let rand = &[("mode", "rand")];
     // SegDiff: A 8/10 and 6/10, B 10/10 and 9/10. RAND: A seed 0 only, 5/10; no B.
-    write_eval(r, A, "SegDiff", 0, 50, 0, 8, 10, none.clone(), 25);
-    write_eval(r, A, "SegDiff", 0, 50, 1, 6, 10, none.clone(), 25);
-    write_eval(r, B, "SegDiff", 0, 50, 0, 10, 10, none.clone(), 25);
-    write_eval(r, B, "SegDiff", 0, 50, 1, 9, 10, none.clone(), 25);
+    write_eval(r, A, "SegDiff", 0, 50, 0, 8, 10, none, 25);
+    write_eval(r, A, "SegDiff", 0, 50, 1, 6, 10, none, 25);
+    write_eval(r, B, "SegDiff", 0, 50, 0, 10, 10, none, 25);
+    write_eval(r, B, "SegDiff", 0, 50, 1, 9, 10, none, 25);
     write_eval(r, A, "RAND", 1, 50, 0, 5, 10, rand, 25);
-    // A plan gives the column and row order.
-    std::fs::write(
-        r.join("plan.json"),
-        serde_json::json!({"tasks": [A, B], "variants": [{"label": "SegDiff"}, {"label": "RAND"}]})
-            .to_string(),
-    )
-    .unwrap();
-    // An eval_info.json that no sweep wrote is skipped, not counted.
-    std::fs::create_dir_all(r.join("loose")).unwrap();
-    std::fs::write(
-        r.join("loose/eval_info.json"),
-        r#"{"task": "x", "per_episode": []}"#,
-    )
-    .unwrap();
+    write_order(r, &[A, B], &["SegDiff", "RAND"]);
+    // An eval_info.json that no sweep wrote (`segbench eval --out`) is skipped, not counted.
+    write_result(&r.join("loose").join(EVAL_INFO), &eval_info(A, 1, 2, None)).unwrap();
 
     let (table, res) = write_tables(r).unwrap();
     assert_eq!(res.records.len(), 5);
@@ -178,9 +250,9 @@ fn table_matches_hand_computed_numbers() {
 fn demo_counts_split_rows_and_feed_curves() {
     let dir = tempfile::tempdir().unwrap();
     let r = dir.path();
-    let none = serde_json::json!({});
+    let none: &[(&str, &str)] = &[];
     for (n, k) in [(10usize, 2usize), (30, 6), (100, 9)] {
-        write_eval(r, A, "SegDiff", 0, n, 0, k, 10, none.clone(), 25);
+        write_eval(r, A, "SegDiff", 0, n, 0, k, 10, none, 25);
     }
     let res = load_results(r).unwrap();
     let t = build_table(&res.records, &res.tasks, &res.variants);
@@ -206,51 +278,18 @@ fn demo_counts_split_rows_and_feed_curves() {
 fn curves_take_x_from_overrides_or_resolved_config() {
     let dir = tempfile::tempdir().unwrap();
     let r = dir.path();
-    let none = serde_json::json!({});
-    let rand = serde_json::json!({"mode": "rand"});
+    let none: &[(&str, &str)] = &[];
+    let rand = &[("mode", "rand")];
     // The paper's rows: SegDiff (eta 0.25 by default), eta = 0 / 1, RAND (L 25 by
     // default), L = 10 w/o DTE, and a row identical to RAND under another label.
     for seed in [0, 1] {
         for (task, base) in [(A, 0usize), (B, 2)] {
-            write_eval(
-                r,
-                task,
-                "SegDiff",
-                0,
-                50,
-                seed,
-                8 + base / 2,
-                10,
-                none.clone(),
-                25,
-            );
-            write_eval(
-                r,
-                task,
-                "eta=0",
-                1,
-                50,
-                seed,
-                4,
-                10,
-                serde_json::json!({"eta": "0"}),
-                25,
-            );
-            write_eval(
-                r,
-                task,
-                "eta=1",
-                2,
-                50,
-                seed,
-                6,
-                10,
-                serde_json::json!({"eta": "1"}),
-                25,
-            );
-            write_eval(r, task, "RAND", 3, 50, seed, 7, 10, rand.clone(), 25);
-            write_eval(r, task, "L=25 again", 4, 50, seed, 7, 10, rand.clone(), 25);
-            write_eval(r, task, "L=10", 5, 50, seed, 3, 10, rand.clone(), 10);
+            write_eval(r, task, "SegDiff", 0, 50, seed, 8 + base / 2, 10, none, 25);
+            write_eval(r, task, "eta=0", 1, 50, seed, 4, 10, &[("eta", "0")], 25);
+            write_eval(r, task, "eta=1", 2, 50, seed, 6, 10, &[("eta", "1")], 25);
+            write_eval(r, task, "RAND", 3, 50, seed, 7, 10, rand, 25);
+            write_eval(r, task, "L=25 again", 4, 50, seed, 7, 10, rand, 25);
+            write_eval(r, task, "L=10", 5, 50, seed, 3, 10, rand, 10);
         }
     }
     let res = load_results(r).unwrap();
@@ -290,4 +329,30 @@ fn curves_take_x_from_overrides_or_resolved_config() {
         let bytes = std::fs::read(p).unwrap();
         assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 1000);
     }
+}
+
+#[test]
+fn a_missing_or_renamed_field_names_file_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = dir.path();
+    write_eval(r, A, "SegDiff", 0, 50, 0, 8, 10, &[], 25);
+    let info = r.join(A).join("SegDiff/demos50/seed0").join(EVAL_INFO);
+    let good = std::fs::read_to_string(&info).unwrap();
+    for (from, to, field) in [
+        ("\"success_rate\"", "\"rate\"", "success_rate"),
+        ("\"variant_index\"", "\"variant_idx\"", "variant_index"),
+    ] {
+        std::fs::write(&info, good.replacen(from, to, 1)).unwrap();
+        let e = write_tables(r).unwrap_err().to_string();
+        assert!(
+            e.contains(&info.display().to_string()) && e.contains(&format!("`{field}`")),
+            "{e}"
+        );
+    }
+    // A job directory without its resolved_config.json is an error too, naming the file.
+    std::fs::write(&info, &good).unwrap();
+    let resolved = info.with_file_name(RESOLVED_CONFIG);
+    std::fs::remove_file(&resolved).unwrap();
+    let e = write_tables(r).unwrap_err().to_string();
+    assert!(e.contains(&resolved.display().to_string()), "{e}");
 }

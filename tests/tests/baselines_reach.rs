@@ -1,24 +1,26 @@
 //! End to end at CI scale for the baselines: collect expert demos of reach_target once, train
-//! the quick Diffusion Policy (w/o TE, its profile default) and the quick ACT-style policy on
-//! them, evaluate each on held-out seeds (100000 + i) and require >= 80% success (issue #4).
-//! One test function so the demos are collected once and the two trainings run back to back
-//! instead of competing for CI's two cores.
+//! the quick Diffusion Policy (w/o TE, its profile default), DP+AWE (DP on demos relabelled
+//! with AWE waypoints, issue 13), the quick ACT-style policy, plain BC and Chain-of-Action
+//! (issue 14) on them, evaluate
+//! each on held-out seeds (100000 + i) and require >= 80% success (issue #4). One test
+//! function so the demos are collected once and the trainings run back to back instead of
+//! competing for CI's two cores.
 
 use std::path::Path;
 
-use segbench::collect::collect;
-use segbench::eval_cmd::{eval, EvalJob};
+use segbench::cmd::collect::collect;
+use segbench::cmd::eval::{eval, EvalJob};
+use segbench::cmd::train::{train, TrainJob};
 use segbench::rollout::RolloutConfig;
-use segbench::train_cmd::{train, TrainJob};
 
-/// Trains `policy` (quick profile, seed 0) on `demos`, returns the training losses.
-fn train_quick(policy: &str, demos: &Path, out: &Path) -> Vec<f32> {
+/// Trains `policy` at `profile` (seed 0) on `demos`, returns the training losses.
+fn train_quick(policy: &str, profile: &str, demos: &Path, out: &Path) -> Vec<f32> {
     let job = TrainJob {
         policy: policy.into(),
         task: Some("reach_target".into()),
         demos: demos.to_path_buf(),
         max_demos: None,
-        profile: "quick".into(),
+        profile: profile.into(),
         config: None,
         sets: vec![],
         seed: 0,
@@ -27,7 +29,7 @@ fn train_quick(policy: &str, demos: &Path, out: &Path) -> Vec<f32> {
     };
     let mut losses = Vec::new();
     let info = train(&job, &mut |p| losses.push(p.mean_loss)).unwrap();
-    assert_eq!(info["policy"].as_str(), Some(policy), "{info}");
+    assert_eq!(info.policy, policy, "{info:?}");
     losses
 }
 
@@ -45,33 +47,35 @@ fn success(model: &Path, json: &Path) -> f64 {
         out: Some(json.to_path_buf()),
     };
     let info = eval(&job, &mut |_| {}).unwrap();
-    assert_eq!(
-        info["aggregated"]["n_episodes"].as_u64(),
-        Some(20),
-        "{info}"
-    );
-    info["aggregated"]["success_rate"].as_f64().unwrap()
+    assert_eq!(info.aggregated.n_episodes, 20, "{info:?}");
+    info.aggregated.success_rate
 }
 
 #[test]
-fn quick_dp_and_act_solve_reach_target() {
+fn quick_baselines_solve_reach_target() {
     let dir = tempfile::tempdir().unwrap();
     let demos = dir.path().join("reach.hdf5");
     let report = collect("reach_target", 50, &demos, false).unwrap();
     assert_eq!(report.kept, 50);
     assert!(report.seeds.iter().all(|&s| s < 100_000));
 
-    for policy in ["dp", "act"] {
-        let out = dir.path().join(policy);
-        let losses = train_quick(policy, &demos, &out);
+    for (policy, profile) in [
+        ("dp", "quick"),
+        ("dp", "quick_awe"),
+        ("act", "quick"),
+        ("bc", "quick"),
+        ("coa", "quick"),
+    ] {
+        let out = dir.path().join(format!("{policy}-{profile}"));
+        let losses = train_quick(policy, profile, &demos, &out);
         assert!(
             losses.last().unwrap() < &(0.5 * losses[0]),
-            "{policy}: training loss did not fall: {losses:?}"
+            "{policy} {profile}: training loss did not fall: {losses:?}"
         );
-        let rate = success(&out, &dir.path().join(format!("{policy}_eval.json")));
+        let rate = success(&out, &out.join("eval.json"));
         assert!(
             rate >= 0.8,
-            "{policy} quick on reach_target: success {rate} < 0.8"
+            "{policy} {profile} on reach_target: success {rate} < 0.8"
         );
     }
 }

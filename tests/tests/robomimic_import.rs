@@ -18,10 +18,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use segbench::robomimic_import::{self, DatasetFormat, PANDA_HAND_TO_SITE};
-use segbench::train_cmd::{train, weights_path, TrainJob};
+use segbench::checkpoint::Checkpoint;
+use segbench::cmd::train::{train, TrainJob};
 use segbench_core::rotation::{quat_geodesic_distance, quat_to_rotmat};
 use segbench_core::Action;
+use segbench_data::robomimic::{self, DatasetFormat, PANDA_HAND_TO_SITE};
 
 /// Position tolerance (m): f32 storage of metre-scale values rounds at ~6e-8.
 const POS_TOL: f64 = 2e-6;
@@ -102,10 +103,10 @@ fn delta_actions_convert_to_the_goals_robosuite_set() {
     assert_eq!(base, [1.0, 0.0, 0.0, 0.0], "robot base rotated (wxyz)");
 
     assert_eq!(
-        robomimic_import::detect_format(&file).unwrap(),
+        robomimic::detect_format(&file).unwrap(),
         DatasetFormat::Robomimic
     );
-    let (ds, report) = robomimic_import::import(&file).unwrap();
+    let (ds, report) = robomimic::import(&file).unwrap();
     assert_eq!(report.task, "robosuite_lift-v0");
     assert!(report.controller.delta && report.controller.from_env_args);
     let refs = reference["demos"].as_array().unwrap();
@@ -190,11 +191,11 @@ fn delta_actions_convert_to_the_goals_robosuite_set() {
         dump_recon: None,
     };
     let info = train(&job, &mut |_| {}).unwrap();
-    assert_eq!(info["task"], "robosuite_lift-v0");
-    assert_eq!(info["dataset_format"], "robomimic");
-    assert_eq!(info["import"]["steps"], ds.total_samples());
+    assert_eq!(info.task, "robosuite_lift-v0");
+    assert_eq!(info.dataset_format, DatasetFormat::Robomimic);
+    assert_eq!(info.import.unwrap().steps, ds.total_samples());
     assert_eq!(
-        segbench::eval_cmd::checkpoint_task(&weights_path(&out)).unwrap(),
+        Checkpoint::open(&out).unwrap().meta.task,
         "robosuite_lift-v0"
     );
 }
@@ -204,7 +205,7 @@ fn absolute_actions_account_for_the_grip_site_offset() {
     let dir = tempfile::tempdir().unwrap();
     let file: PathBuf = dir.path().join("lift_abs.hdf5");
     let reference = export("absolute", 1, &file);
-    let (ds, report) = robomimic_import::import(&file).unwrap();
+    let (ds, report) = robomimic::import(&file).unwrap();
     assert!(!report.controller.delta);
     assert_eq!(report.saturated_commands, 0);
     let expert = rows::<8>(&reference["demos"][0]["expert_actions"]);

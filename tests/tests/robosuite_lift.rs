@@ -16,10 +16,10 @@
 
 #![cfg(feature = "python")]
 
-use segbench::collect::collect;
-use segbench::eval_cmd::{eval, EvalJob};
+use segbench::cmd::collect::collect;
+use segbench::cmd::eval::{eval, EvalJob};
+use segbench::cmd::train::{train, TrainJob};
 use segbench::rollout::RolloutConfig;
-use segbench::train_cmd::{train, TrainJob};
 
 /// Expert demos to train on (demo seeds 0..).
 const DEMOS: usize = 20;
@@ -57,7 +57,7 @@ fn segdiff_lifts_the_cube_in_robosuite() {
     };
     let mut losses = Vec::new();
     let info = train(&job, &mut |p| losses.push(p.mean_loss)).unwrap();
-    assert_eq!(info["task"], "robosuite_lift-v0");
+    assert_eq!(info.task, "robosuite_lift-v0");
     assert!(
         losses.last().unwrap() < &(0.5 * losses[0]),
         "training loss did not fall: {losses:?}"
@@ -75,13 +75,13 @@ fn segdiff_lifts_the_cube_in_robosuite() {
         out: Some(dir.path().join("eval_info.json")),
     };
     let info = eval(&job, &mut |_| {}).unwrap();
-    assert_eq!(info["task"], "robosuite_lift-v0");
-    let agg = &info["aggregated"];
-    let rate = agg["success_rate"].as_f64().unwrap();
+    assert_eq!(info.task, "robosuite_lift-v0");
+    let agg = &info.aggregated;
+    let rate = agg.success_rate;
     eprintln!(
         "SegDiff on robosuite_lift-v0: success {rate} over {EPISODES} episodes, {:.1} s per \
          episode (lockstep batch of {EPISODES})",
-        agg["eval_ep_s"].as_f64().unwrap_or(0.0)
+        agg.eval_ep_s
     );
     assert!(
         rate >= FLOOR,

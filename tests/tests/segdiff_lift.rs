@@ -6,10 +6,10 @@
 //! Measured on this 2-vCPU machine: 97.5% (seed 0) and 95% (seed 1), about 2 minutes of
 //! training.
 
-use segbench::collect::collect;
-use segbench::eval_cmd::{eval, EvalJob};
+use segbench::cmd::collect::collect;
+use segbench::cmd::eval::{eval, EvalJob};
+use segbench::cmd::train::{train, TrainJob};
 use segbench::rollout::RolloutConfig;
-use segbench::train_cmd::{train, TrainJob};
 
 #[test]
 fn quick_segdiff_lifts_the_cube() {
@@ -45,16 +45,16 @@ fn quick_segdiff_lifts_the_cube() {
         out: Some(dir.path().join("eval_info.json")),
     };
     let info = eval(&job, &mut |_| {}).unwrap();
-    let rate = info["aggregated"]["success_rate"].as_f64().unwrap();
+    let rate = info.aggregated.success_rate;
     assert!(rate >= 0.8, "SegDiff quick on lift_cube: success {rate}");
     // Every episode started a segment from scratch and executed at least one keypose (the
     // grasp), and the buffer was refined by DTE rather than re-sampled from scratch.
-    let counters = &info["aggregated"]["counters"];
-    let count = |k: &str| counters[k].as_f64().unwrap_or(0.0);
-    assert!(count("branch.no_buffer") >= 40.0, "{counters}");
-    assert!(count("branch.keypose") >= 40.0, "{counters}");
+    let counters = &info.aggregated.counters;
+    let count = |k: &str| counters.get(k).copied().unwrap_or(0.0);
+    assert!(count("branch.no_buffer") >= 40.0, "{counters:?}");
+    assert!(count("branch.keypose") >= 40.0, "{counters:?}");
     assert!(
         count("branch.blend_rand") + count("branch.blend_prior") > count("branch.no_buffer"),
-        "{counters}"
+        "{counters:?}"
     );
 }

@@ -2,10 +2,12 @@
 //! profile, evaluate on held-out seeds (100000 + i) and require >= 90% success; then check
 //! that a checkpoint reloads into bit-identical actions for the same seed.
 
-use segbench::collect::collect;
-use segbench::eval_cmd::{eval, EvalJob};
+use segbench::checkpoint::Checkpoint;
+use segbench::cmd::collect::collect;
+use segbench::cmd::eval::{eval, EvalJob};
+use segbench::cmd::train::{train, TrainJob};
+use segbench::results::weights_path;
 use segbench::rollout::RolloutConfig;
-use segbench::train_cmd::{train, weights_path, TrainJob};
 use segbench_core::ObsHistory;
 
 #[test]
@@ -31,19 +33,15 @@ fn quick_segdiff_solves_reach_target() {
         dump_recon: Some(dir.path().join("recon.csv")),
     };
     let mut losses = Vec::new();
-    let info = train(&job, &mut |p| losses.push(p.mean_loss)).unwrap();
+    train(&job, &mut |p| losses.push(p.mean_loss)).unwrap();
     assert!(
         losses.last().unwrap() < &(0.2 * losses[0]),
         "training loss did not fall: {losses:?}"
     );
     // The reconstruction statistics (delta candidates) are ordered and of the paper's order.
-    let recon = &info["summary"]["recon"];
-    let (max, p99, p95) = (
-        recon["max"].as_f64().unwrap(),
-        recon["p99"].as_f64().unwrap(),
-        recon["p95"].as_f64().unwrap(),
-    );
-    assert!(p95 <= p99 && p99 <= max && max < 0.5, "{recon}");
+    let recon = Checkpoint::open(&out).unwrap().meta.recon.unwrap();
+    let (max, p99, p95) = (recon.max, recon.p99, recon.p95);
+    assert!(p95 <= p99 && p99 <= max && max < 0.5, "{recon:?}");
     let csv = std::fs::read_to_string(dir.path().join("recon.csv")).unwrap();
     assert!(csv.lines().count() > 100);
 
@@ -59,10 +57,9 @@ fn quick_segdiff_solves_reach_target() {
         out: Some(dir.path().join("eval_info.json")),
     };
     let info = eval(&job, &mut |_| {}).unwrap();
-    let rate = info["aggregated"]["success_rate"].as_f64().unwrap();
+    let rate = info.aggregated.success_rate;
     assert!(rate >= 0.9, "SegDiff quick on reach_target: success {rate}");
-    let counters = &info["aggregated"]["counters"];
-    assert!(counters["branch.no_buffer"].as_f64().unwrap() >= 20.0);
+    assert!(info.aggregated.counters["branch.no_buffer"] >= 20.0);
 
     // Reloading the checkpoint gives bit-identical actions for the same seed.
     let dev = candle_core::Device::Cpu;

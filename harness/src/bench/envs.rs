@@ -10,8 +10,8 @@ use std::time::Instant;
 use segbench_core::Env;
 use segbench_envs::registry::{self, Backend};
 
+use crate::cmd::tasks::run_expert;
 use crate::error::HarnessError;
-use crate::tasks_cmd::run_expert;
 
 /// Environment throughput of one task.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -5,9 +5,8 @@
 //! of SegDiff, DP and ACT at the registry's network sizes on real observations;
 //! [`reference`](mod@reference) hands the same networks to the PyTorch script and computes
 //! segbench / PyTorch ratios; [`report`] writes the Markdown and JSON report with the
-//! machine it ran on; [`cli`] is the subcommand.
+//! machine it ran on. The subcommand is [`crate::cmd::bench`].
 
-pub mod cli;
 pub mod envs;
 pub mod policies;
 pub mod reference;

@@ -1,19 +1,19 @@
 //! Policy performance: training throughput and per-control-step inference latency of
-//! SegDiff, DP and ACT at the registry's `quick` and `paper` network sizes.
+//! every registered policy at the registry's `quick` and `paper` network sizes.
 //!
 //! Everything runs through the code a real run uses: expert demos of a native task are
-//! collected in-process, each policy is trained for a handful of steps with its own
-//! training function (the step times come from its progress reports, one per step), the
-//! checkpoint is saved and loaded back through the policy registry with the inference
-//! overrides of each variant (SegDiff DTE at IS 10 / SS 50 and IS 10 / SS 10, DP with and
-//! without temporal ensembling, ACT), and the policy then drives `batch` environments in
+//! collected in-process, each policy is trained for a handful of steps through its registry
+//! entry (the step times come from its progress reports, one per step), the checkpoint is
+//! loaded back through the registry with the inference overrides of each variant the
+//! policy's bench hook declares (SegDiff DTE at IS 10 / SS 50 and IS 10 / SS 10, DP with and
+//! without temporal ensembling, ACT; one `default` variant for a policy without a hook), and the policy then drives `batch` environments in
 //! lockstep on real observations while every `Policy::act` call is timed (wall clock and
 //! the thread's CPU time, which other load on a shared machine inflates much less).
 //! SegDiff's own telemetry splits each step like the paper's efficiency table
 //! (interpolation, inversion, sampling, total). The weights are far from converged; that
 //! does not change the compute, and the report records how many DTE rows were really
 //! inverted, so a run that never built a buffer is visible. The same loops, minus the
-//! policy bookkeeping, run in PyTorch from the spec this module emits
+//! policy bookkeeping, run in PyTorch from the spec the policy's hook emits
 //! ([`super::reference`]).
 
 use std::path::{Path, PathBuf};
@@ -23,30 +23,20 @@ use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
 use segbench_core::{Env, ObsHistory, ObsLayout, Policy, Telemetry};
-use segbench_policies::act::{train_act, ActConfig};
-use segbench_policies::cond_model::{CondModelSpec, TrainProgress};
-use segbench_policies::diffusion::TrainConfig;
-use segbench_policies::dp::{train_dp, DpConfig};
+use segbench_policies::api::{BenchVariant, PolicyEntry, TrainRequest};
+use segbench_policies::cond_model::TrainProgress;
 use segbench_policies::registry;
-use segbench_policies::segdiff::{train_segdiff, SegDiffConfig, TrainEpisode};
+use segbench_policies::samples::TrainEpisode;
 
+use crate::cmd::tasks::run_expert_with;
+use crate::error::policy_err;
 use crate::error::HarnessError;
-use crate::tasks_cmd::run_expert_with;
-use crate::train_cmd::policy_err;
 
 /// Network sizes the bench knows (the registry's profiles).
 pub const SIZES: &[&str] = &["quick", "paper"];
-/// Policies the bench knows.
-pub const POLICIES: &[&str] = &["segdiff", "dp", "act"];
 /// Progress is reported once per training step up to this many steps (the policies report
 /// every `max(steps / 50, 1)` steps), so per-step times need at most this many in total.
 pub const MAX_TRAIN_STEPS: u64 = 50;
-/// Training samples whose DDIM reconstruction RMSE SegDiff measures after training (its
-/// delta statistics); few, because that pass is not what is being timed.
-const RECON_SAMPLES: usize = 8;
-/// SegDiff's segment-end distance during the bench (metres): small enough that no segment
-/// ends, so DTE inverts on every step that has a buffer.
-const NEVER_ARRIVE_M: f64 = 1e-6;
 /// Env seed of the first benchmark episode (evaluation seeds, disjoint from demo seeds).
 const SEED_BASE: u64 = 100_000;
 
@@ -60,7 +50,7 @@ pub struct PolicyBenchConfig {
     pub demos: usize,
     /// Network sizes (`quick`, `paper`).
     pub sizes: Vec<String>,
-    /// Policies (`segdiff`, `dp`, `act`).
+    /// Policies (registry names; default every registered policy).
     pub policies: Vec<String>,
     /// Environments stepped in lockstep (policy batch sizes).
     pub batches: Vec<usize>,
@@ -88,7 +78,10 @@ impl Default for PolicyBenchConfig {
             task: "reach_target".into(),
             demos: 10,
             sizes: SIZES.iter().map(|s| s.to_string()).collect(),
-            policies: POLICIES.iter().map(|s| s.to_string()).collect(),
+            policies: registry::policy_names()
+                .into_iter()
+                .map(str::to_string)
+                .collect(),
             batches: vec![1, 25],
             warmup: 1,
             min_iters: 2,
@@ -118,9 +111,7 @@ impl PolicyBenchConfig {
             }
         }
         for p in &self.policies {
-            if !POLICIES.contains(&p.as_str()) {
-                return Err(invalid("bench policy", p, POLICIES.join(", ")));
-            }
+            registry::lookup(p).map_err(|e| policy_err(p, e))?;
         }
         if self.sizes.is_empty() || self.policies.is_empty() {
             return Err(invalid(
@@ -229,117 +220,22 @@ pub fn thread_cpu_s() -> f64 {
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
-/// What the PyTorch reference must run for an inference variant.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum Workload {
-    /// Invert B buffers with IS steps, then sample `[noise; inverted]` (2B rows) with SS.
-    SegdiffDte {
-        /// IS.
-        inversion_steps: usize,
-        /// SS.
-        sampling_steps: usize,
-    },
-    /// Sample B noise rows with SS steps.
-    DpSample {
-        /// SS.
-        sampling_steps: usize,
-    },
-    /// One decoder pass of B observations (z = 0).
-    ActDecode,
-}
+/// What the PyTorch reference must run for an inference variant (declared by the policy).
+pub use segbench_policies::api::TorchWorkload as Workload;
 
-impl Workload {
-    /// Stable key shared by the Rust report and the PyTorch results.
-    pub fn key(&self) -> String {
-        match self {
-            Workload::SegdiffDte {
-                inversion_steps,
-                sampling_steps,
-            } => format!("segdiff_dte_is{inversion_steps}_ss{sampling_steps}"),
-            Workload::DpSample { sampling_steps } => format!("dp_ss{sampling_steps}"),
-            Workload::ActDecode => "act".into(),
-        }
+/// The variants of `policy` at `size`, in report order: the policy's bench hook, or one
+/// `default` variant (stored inference settings, no PyTorch reference) without one.
+pub fn variants(policy: &str, size: &str) -> Result<Vec<BenchVariant>, HarnessError> {
+    let entry = registry::lookup(policy).map_err(|e| policy_err(policy, e))?;
+    match entry.bench {
+        Some(h) => (h.variants)(size).map_err(|e| policy_err(policy, e)),
+        None => Ok(vec![BenchVariant::new(
+            "default",
+            "stored inference settings",
+            &[],
+            None,
+        )]),
     }
-}
-
-/// One inference variant of a policy.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Variant {
-    /// Short id (`dte_is10_ss50`, `wo_te`, `w_te`, `te`).
-    pub name: String,
-    /// Human label for tables.
-    pub label: String,
-    /// Inference overrides given to the registry's loader.
-    pub overrides: Vec<(String, String)>,
-    /// The computation of one prediction.
-    pub workload: Workload,
-}
-
-fn variant(name: &str, label: String, overrides: &[(&str, String)], workload: Workload) -> Variant {
-    Variant {
-        name: name.into(),
-        label,
-        overrides: overrides
-            .iter()
-            .map(|(k, v)| (k.to_string(), v.clone()))
-            .collect(),
-        workload,
-    }
-}
-
-/// The variants of `policy` at `size`, in report order.
-pub fn variants(policy: &str, size: &str) -> Result<Vec<Variant>, HarnessError> {
-    Ok(match policy {
-        "segdiff" => [(10usize, 50usize), (10, 10)]
-            .iter()
-            .map(|&(is, ss)| {
-                variant(
-                    &format!("dte_is{is}_ss{ss}"),
-                    format!("DTE IS {is} / SS {ss}"),
-                    &[
-                        ("mode", "dte".into()),
-                        ("inversion_steps", is.to_string()),
-                        ("sampling_steps", ss.to_string()),
-                        // Segments never end (1 um), so every step after an episode's first
-                        // has a buffer and inverts: the steady-state DTE step, not one
-                        // thinned by an untrained net's predictions "arriving" early.
-                        ("delta_r", NEVER_ARRIVE_M.to_string()),
-                    ],
-                    Workload::SegdiffDte {
-                        inversion_steps: is,
-                        sampling_steps: ss,
-                    },
-                )
-            })
-            .collect(),
-        "dp" => {
-            let c = DpConfig::profile(size).map_err(|e| policy_err(policy, e))?;
-            let ss = c.inference.sampling_steps;
-            let ta = c.inference.n_action_steps;
-            vec![
-                variant(
-                    "wo_te",
-                    format!("w/o TE (SS {ss}, Ta {ta})"),
-                    &[("temporal_ensembling", "false".into())],
-                    Workload::DpSample { sampling_steps: ss },
-                ),
-                variant(
-                    "w_te",
-                    format!("w/ TE (SS {ss})"),
-                    &[("temporal_ensembling", "true".into())],
-                    Workload::DpSample { sampling_steps: ss },
-                ),
-            ]
-        }
-        "act" => vec![variant(
-            "te",
-            "exp. TE (m 0.01)".into(),
-            &[("temporal_ensembling", "true".into())],
-            Workload::ActDecode,
-        )],
-        other => return Err(invalid("bench policy", other, POLICIES.join(", "))),
-    })
 }
 
 /// Training throughput of one policy at one size.
@@ -380,7 +276,8 @@ pub struct InferBench {
     pub variant: String,
     /// Variant label.
     pub label: String,
-    /// Workload key (joins with the PyTorch results).
+    /// Workload key (joins with the PyTorch results); the policy's name when it declares
+    /// no PyTorch workload.
     pub workload: String,
     /// Environments in lockstep.
     pub batch: usize,
@@ -413,8 +310,9 @@ pub struct CaseBench {
     pub train: TrainBench,
     /// Inference rows, variant-major then batch.
     pub inference: Vec<InferBench>,
-    /// What the PyTorch reference needs to rebuild the same network and loops.
-    pub torch_spec: serde_json::Value,
+    /// What the PyTorch reference needs to rebuild the same network and loops; `None`
+    /// when the policy has no reference.
+    pub torch_spec: Option<serde_json::Value>,
 }
 
 /// All policy measurements of one run.
@@ -518,16 +416,13 @@ struct Trained {
     weights: PathBuf,
     params: usize,
     train: TrainBench,
-    torch_spec: serde_json::Value,
+    torch_spec: Option<serde_json::Value>,
 }
 
-fn to_json<T: Serialize>(v: &T) -> serde_json::Value {
-    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
-}
-
-/// Trains `policy` at `size` for `warmup + steps` steps and saves it under `dir`.
+/// Trains `policy` at `size` for `warmup + steps` steps through its registry entry (the
+/// code `segbench train` runs) and saves it under `dir`.
 fn train_policy(
-    policy: &str,
+    entry: &PolicyEntry,
     size: &str,
     demos: &[TrainEpisode],
     layout: &ObsLayout,
@@ -535,78 +430,45 @@ fn train_policy(
     cfg: &PolicyBenchConfig,
     dir: &Path,
 ) -> Result<Trained, HarnessError> {
-    let total = cfg.train_warmup + cfg.train_steps;
-    let weights = dir.join(format!("{policy}-{size}.safetensors"));
-    let dev = Device::Cpu;
-    let hash = format!("bench:{task}:{}", demos.len());
-    let mut marks = Vec::new();
+    let policy = entry.name;
     let err = |e| policy_err(policy, e);
-    // Each arm trains and saves, and returns (parameter count, batch size, training samples,
-    // what the PyTorch reference needs to rebuild the same network and optimiser).
-    let (params, batch_size, n, torch_spec) = match policy {
-        "segdiff" => {
-            let mut c = SegDiffConfig::profile(size).map_err(err)?;
-            c.train_steps = total;
-            c.recon.max_samples = RECON_SAMPLES;
-            let (model, _) = train_segdiff(demos, &c, task, layout, &hash, &dev, &mut |p| {
-                marks.push(Mark::now(p))
-            })
-            .map_err(err)?;
-            model.save(&weights).map_err(err)?;
-            let spec = diffusion_torch_spec(&model.meta.model, &c.train);
-            let params = model.model.params.num_elements();
-            (params, c.batch_size, model.meta.train_samples, spec)
-        }
-        "dp" => {
-            let mut c = DpConfig::profile(size).map_err(err)?;
-            c.train_steps = total;
-            c.epochs = None;
-            let model = train_dp(demos, &c, task, layout, &hash, &dev, &mut |p| {
-                marks.push(Mark::now(p))
-            })
-            .map_err(err)?;
-            model.save(&weights).map_err(err)?;
-            let spec = diffusion_torch_spec(&model.meta.model, &c.train);
-            let params = model.model.params.num_elements();
-            (params, c.batch_size, model.meta.train_samples, spec)
-        }
-        "act" => {
-            let mut c = ActConfig::profile(size).map_err(err)?;
-            c.train_steps = total;
-            let model = train_act(demos, &c, task, layout, &hash, &dev, &mut |p| {
-                marks.push(Mark::now(p))
-            })
-            .map_err(err)?;
-            model.save(&weights).map_err(err)?;
-            let spec = serde_json::json!({
-                "net": to_json(&c.net),
-                "tokens": to_json(&model.meta.tokens),
-                "kl_weight": c.kl_weight,
-                "optim": to_json(&c.optim),
-            });
-            let params = model.params.num_elements();
-            (params, c.batch_size, model.meta.train_samples, spec)
-        }
-        other => return Err(invalid("bench policy", other, POLICIES.join(", "))),
+    let weights = dir.join(format!("{policy}-{size}.safetensors"));
+    let mut sets = vec![(
+        "train_steps".to_string(),
+        (cfg.train_warmup + cfg.train_steps).to_string(),
+    )];
+    if let Some(h) = entry.bench {
+        sets.extend(
+            h.train_sets
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string())),
+        );
+    }
+    let hash = format!("bench:{task}:{}", demos.len());
+    let req = TrainRequest {
+        episodes: demos,
+        task,
+        obs_layout: layout,
+        dataset_hash: &hash,
+        profile: size,
+        config_toml: None,
+        sets: &sets,
+        seed: 0,
+        out: &weights,
+        device: &Device::Cpu,
     };
+    let mut marks = Vec::new();
+    let out = (entry.train)(&req, &mut |p| marks.push(Mark::now(p))).map_err(err)?;
+    let torch_spec = match entry.bench {
+        Some(h) => Some((h.torch_spec)(&weights).map_err(err)?),
+        None => None,
+    };
+    let n = out.train_samples;
     Ok(Trained {
-        params,
-        train: train_timing(&marks, cfg.train_warmup, batch_size.min(n).max(1), n)?,
+        params: out.params,
+        train: train_timing(&marks, cfg.train_warmup, out.batch_size.min(n).max(1), n)?,
         torch_spec,
         weights,
-    })
-}
-
-/// What the PyTorch reference needs to rebuild a SegDiff or DP diffusion model (they share
-/// the conditional model): network, data shape, noise schedule, optimiser and EMA.
-fn diffusion_torch_spec(model: &CondModelSpec, train: &TrainConfig) -> serde_json::Value {
-    serde_json::json!({
-        "net": to_json(&model.net),
-        "shape": to_json(&model.shape),
-        "diffusion": to_json(&model.diffusion),
-        "optim": to_json(&train.optim),
-        "use_ema": train.use_ema,
-        "ema": to_json(&train.ema),
     })
 }
 
@@ -807,7 +669,8 @@ pub fn bench_policies(
     for size in &cfg.sizes {
         for policy in &cfg.policies {
             let id = format!("{policy}/{size}");
-            let t = train_policy(policy, size, &demos, &layout, &task, cfg, &dir.0)?;
+            let entry = registry::lookup(policy).map_err(|e| policy_err(policy, e))?;
+            let t = train_policy(entry, size, &demos, &layout, &task, cfg, &dir.0)?;
             log(&format!(
                 "{id}: {:.2}M params, train b{} {:.1} ms/step ({:.0} samples/s)",
                 t.params as f64 / 1e6,
@@ -815,7 +678,6 @@ pub fn bench_policies(
                 t.train.step.mean_ms,
                 t.train.samples_per_s
             ));
-            let entry = registry::lookup(policy).map_err(|e| policy_err(policy, e))?;
             let mut inference = Vec::new();
             for v in variants(policy, size)? {
                 let mut p = (entry.load)(&t.weights, &v.overrides, &Device::Cpu)
@@ -838,7 +700,7 @@ pub fn bench_policies(
                             total_ms: m(3),
                         }
                     });
-                    let is_segdiff = matches!(v.workload, Workload::SegdiffDte { .. });
+                    let is_segdiff = matches!(v.workload, Some(Workload::SegdiffDte { .. }));
                     log(&format!(
                         "{id} {} b{b}: {:.2} ms/step mean over {} steps{}",
                         v.name,
@@ -853,7 +715,10 @@ pub fn bench_policies(
                     inference.push(InferBench {
                         variant: v.name.clone(),
                         label: v.label.clone(),
-                        workload: v.workload.key(),
+                        workload: v
+                            .workload
+                            .as_ref()
+                            .map_or_else(|| policy.clone(), Workload::key),
                         batch: b,
                         control_step: all,
                         prediction: pred,
@@ -863,25 +728,28 @@ pub fn bench_policies(
                     });
                 }
             }
-            let workloads: Vec<serde_json::Value> = {
-                let mut seen = Vec::new();
-                for v in variants(policy, size)? {
-                    if !seen.contains(&v.workload) {
-                        seen.push(v.workload);
-                    }
+            let mut workloads: Vec<Workload> = Vec::new();
+            for w in variants(policy, size)?
+                .into_iter()
+                .filter_map(|v| v.workload)
+            {
+                if !workloads.contains(&w) {
+                    workloads.push(w);
                 }
-                seen.iter()
-                    .map(|w| {
-                        let mut j = to_json(w);
-                        if let Some(o) = j.as_object_mut() {
-                            o.insert("key".into(), w.key().into());
-                        }
-                        j
-                    })
-                    .collect()
-            };
+            }
+            let workloads: Vec<serde_json::Value> = workloads
+                .iter()
+                .map(|w| {
+                    let mut j = serde_json::to_value(w)
+                        .map_err(|e| invalid("bench workload", e, "a serialisable workload"))?;
+                    if let Some(o) = j.as_object_mut() {
+                        o.insert("key".into(), w.key().into());
+                    }
+                    Ok(j)
+                })
+                .collect::<Result<_, HarnessError>>()?;
             let mut spec = t.torch_spec;
-            if let Some(o) = spec.as_object_mut() {
+            if let Some(o) = spec.as_mut().and_then(|s| s.as_object_mut()) {
                 o.insert("id".into(), id.clone().into());
                 o.insert("policy".into(), policy.clone().into());
                 o.insert("size".into(), size.clone().into());

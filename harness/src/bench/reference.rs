@@ -39,7 +39,7 @@ pub fn torch_spec(c: &PolicyBenchConfig, cases: &[&CaseBench]) -> serde_json::Va
         "train_warmup": c.train_warmup,
         "train_steps": c.train_steps,
         "batches": c.batches,
-        "cases": cases.iter().map(|k| k.torch_spec.clone()).collect::<Vec<_>>(),
+        "cases": cases.iter().filter_map(|k| k.torch_spec.clone()).collect::<Vec<_>>(),
     })
 }
 
@@ -213,7 +213,8 @@ pub fn compare(bench: &PolicyBench, torch: &TorchResults) -> Comparison {
         ));
     }
     let mut cases = Vec::new();
-    for case in &bench.cases {
+    // A policy without a PyTorch reference (no torch spec) expects no results.
+    for case in bench.cases.iter().filter(|c| c.torch_spec.is_some()) {
         let Some(t) = torch.cases.iter().find(|t| t.id == case.id) else {
             warnings.push(format!("PyTorch results have no case {}", case.id));
             continue;

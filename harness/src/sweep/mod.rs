@@ -1,19 +1,25 @@
 //! Sweeps: a TOML grid of tasks x demo counts x training seeds x variants, expanded into a
 //! content-addressed job graph (collect -> train -> eval) and run resumably, optionally as one
-//! shard of several.
-//!
-//! The pieces: [`config`] parses and validates the sweep file, [`graph`] expands it into jobs
-//! whose keys hash everything that determines their output (so inference-only variants share
-//! one trained model), [`shard`] splits the jobs deterministically across machines, and
-//! [`run`] executes a shard, skipping finished jobs and writing every result atomically.
+//! shard of several. The pieces: [`config`] parses and validates the sweep file,
+//! [`variants`] expands its rows, [`keys`] hashes what determines each job's output,
+//! [`graph`] builds the jobs (so inference-only variants share one trained model),
+//! [`shard`] splits them deterministically across machines, [`status`] reads which are
+//! finished, [`jobs`] runs one of each kind, [`time_left`] estimates the rest, and [`run`]
+//! executes a shard, skipping finished jobs and writing every result atomically.
 
-pub mod cli;
 pub mod config;
 pub mod graph;
+pub mod jobs;
+pub mod keys;
 pub mod run;
 pub mod shard;
+pub mod status;
+pub mod time_left;
+pub mod variants;
 
 pub use config::{SweepConfig, VariantSpec};
-pub use graph::{expand, load_sweep, CollectNode, EvalNode, JobGraph, TrainNode, Variant};
+pub use graph::{expand, load_sweep, CollectNode, EvalNode, JobGraph, TrainNode};
 pub use run::{run_sweep, JobFailure, RunOptions, RunSummary};
 pub use shard::Shard;
+pub use status::Status;
+pub use variants::Variant;

@@ -1,7 +1,8 @@
 //! `segbench table`: success tables shaped like the paper's, from a sweep's results.
 //!
-//! Reads every `eval_info.json` under a sweep's output directory (its `sweep_job` block
-//! names the variant, task, demo count and training seed), and aggregates: rows are
+//! Reads every `eval_info.json` under a sweep's output directory through
+//! [`crate::results::load_results`] (its `sweep_job` block names the variant, task, demo
+//! count and training seed), and aggregates: rows are
 //! variants (method or ablation; `(N demos)` is appended when the sweep has several demo
 //! counts), columns are tasks, `Avg` last. A cell is the mean +- sample std over training
 //! seeds of the per-seed success rate, with a 95% Wilson interval on the seeds' episodes
@@ -10,256 +11,18 @@
 //! numbers; with a single task, that task's Wilson interval). Fractions in data (CSV),
 //! percent in the printed Markdown, as DESIGN.md asks.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::collections::BTreeSet;
+use std::path::Path;
 
 use crate::atomic::write_atomic;
 use crate::error::HarnessError;
+use crate::results::{load_results, EvalRecord, SweepResults, EVAL_INFO, TABLE_FILES};
 use crate::stats::{bootstrap_mean_ci, mean, std_dev, wilson, Z95};
-use crate::sweep::run::{EVAL_INFO, PLAN, RESOLVED_CONFIG};
 
 /// Bootstrap resamples for the `Avg` interval.
 pub const BOOTSTRAP_RESAMPLES: usize = 10_000;
 /// Seed of the `Avg` bootstrap.
 pub const BOOTSTRAP_SEED: u64 = 0;
-
-/// One finished evaluation of a sweep.
-#[derive(Debug, Clone)]
-pub struct EvalRecord {
-    /// Resolved task id.
-    pub task: String,
-    /// Variant label.
-    pub variant: String,
-    /// Variant position in the sweep, when known.
-    pub variant_index: Option<usize>,
-    /// Demo count.
-    pub n_demos: usize,
-    /// Training seed.
-    pub seed: u64,
-    /// Successful episodes.
-    pub successes: usize,
-    /// Episodes run.
-    pub episodes: usize,
-    /// Policy registry name.
-    pub policy: String,
-    /// Hyperparameter profile.
-    pub profile: String,
-    /// Training-time overrides.
-    pub train_sets: BTreeMap<String, String>,
-    /// Inference-time overrides.
-    pub eval_sets: BTreeMap<String, String>,
-    /// Training directory relative to the sweep root.
-    pub train_dir: Option<String>,
-    /// Job directory relative to the sweep root.
-    pub dir: PathBuf,
-    /// The resolved training config (from resolved_config.json), when present.
-    pub train_config: Option<serde_json::Value>,
-}
-
-impl EvalRecord {
-    /// Success fraction.
-    pub fn rate(&self) -> f64 {
-        if self.episodes == 0 {
-            0.0
-        } else {
-            self.successes as f64 / self.episodes as f64
-        }
-    }
-}
-
-/// A sweep's results as read from disk.
-#[derive(Debug, Clone, Default)]
-pub struct SweepResults {
-    /// Every evaluation found.
-    pub records: Vec<EvalRecord>,
-    /// Task order (from plan.json, else first appearance).
-    pub tasks: Vec<String>,
-    /// Variant order (from plan.json, else first appearance).
-    pub variants: Vec<String>,
-    /// Files that were skipped, with the reason.
-    pub skipped: Vec<String>,
-}
-
-fn fmt_err(path: &Path, message: impl ToString) -> HarnessError {
-    HarnessError::Format {
-        path: path.display().to_string(),
-        message: message.to_string(),
-    }
-}
-
-fn read_json(path: &Path) -> Result<serde_json::Value, HarnessError> {
-    let text = std::fs::read_to_string(path).map_err(|source| HarnessError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
-    serde_json::from_str(&text).map_err(|e| fmt_err(path, e))
-}
-
-fn find_files(
-    root: &Path,
-    dir: &Path,
-    name: &str,
-    out: &mut Vec<PathBuf>,
-) -> Result<(), HarnessError> {
-    let rd = std::fs::read_dir(dir).map_err(|source| HarnessError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
-    let mut entries: Vec<_> = rd.filter_map(|e| e.ok()).map(|e| e.path()).collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            // Training and data directories hold no evaluations of the sweep.
-            let top = dir == root;
-            let n = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            if top && matches!(n, "train" | "data" | "plots") {
-                continue;
-            }
-            find_files(root, &p, name, out)?;
-        } else if p.file_name().and_then(|n| n.to_str()) == Some(name) {
-            out.push(p);
-        }
-    }
-    Ok(())
-}
-
-fn string_map(v: Option<&serde_json::Value>) -> BTreeMap<String, String> {
-    v.and_then(|m| m.as_object())
-        .map(|m| {
-            m.iter()
-                .map(|(k, v)| {
-                    let s = v
-                        .as_str()
-                        .map(str::to_string)
-                        .unwrap_or_else(|| v.to_string());
-                    (k.clone(), s)
-                })
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// Parses one eval_info.json of a sweep (None when it has no `sweep_job` block).
-pub fn parse_record(root: &Path, path: &Path) -> Result<Option<EvalRecord>, HarnessError> {
-    let info = read_json(path)?;
-    let Some(job) = info.get("sweep_job") else {
-        return Ok(None);
-    };
-    let s = |k: &str| -> Result<String, HarnessError> {
-        job.get(k)
-            .and_then(|v| v.as_str())
-            .map(str::to_string)
-            .ok_or_else(|| fmt_err(path, format!("`sweep_job.{k}` missing or not a string")))
-    };
-    let u = |k: &str| -> Result<u64, HarnessError> {
-        job.get(k)
-            .and_then(|v| v.as_u64())
-            .ok_or_else(|| fmt_err(path, format!("`sweep_job.{k}` missing or not an integer")))
-    };
-    let (successes, episodes) = match info.get("per_episode").and_then(|p| p.as_array()) {
-        Some(eps) => (
-            eps.iter()
-                .filter(|e| e.get("success").and_then(|s| s.as_bool()) == Some(true))
-                .count(),
-            eps.len(),
-        ),
-        None => {
-            let agg = info.get("aggregated");
-            let n = agg
-                .and_then(|a| a.get("n_episodes"))
-                .and_then(|v| v.as_u64())
-                .ok_or_else(|| {
-                    fmt_err(path, "neither `per_episode` nor `aggregated.n_episodes`")
-                })?;
-            let r = agg
-                .and_then(|a| a.get("success_rate"))
-                .and_then(|v| v.as_f64())
-                .ok_or_else(|| fmt_err(path, "no `aggregated.success_rate`"))?;
-            ((r * n as f64).round() as usize, n as usize)
-        }
-    };
-    let dir = path.parent().unwrap_or(root);
-    let resolved = dir.join(RESOLVED_CONFIG);
-    let train_config = if resolved.is_file() {
-        read_json(&resolved)?.get("train_config").cloned()
-    } else {
-        None
-    };
-    Ok(Some(EvalRecord {
-        task: s("task")?,
-        variant: s("variant")?,
-        variant_index: job
-            .get("variant_index")
-            .and_then(|v| v.as_u64())
-            .map(|v| v as usize),
-        n_demos: u("n_demos")? as usize,
-        seed: u("seed")?,
-        successes,
-        episodes,
-        policy: s("policy")?,
-        profile: s("profile").unwrap_or_default(),
-        train_sets: string_map(job.get("train_sets")),
-        eval_sets: string_map(job.get("eval_sets")),
-        train_dir: job
-            .get("train_dir")
-            .and_then(|v| v.as_str())
-            .map(str::to_string),
-        dir: dir.strip_prefix(root).unwrap_or(dir).to_path_buf(),
-        train_config,
-    }))
-}
-
-/// Reads every evaluation under a sweep's output directory.
-pub fn load_results(root: &Path) -> Result<SweepResults, HarnessError> {
-    if !root.is_dir() {
-        return Err(HarnessError::Invalid {
-            what: "results directory".into(),
-            value: root.display().to_string(),
-            accepted: "an existing directory written by `segbench sweep`".into(),
-        });
-    }
-    let mut files = Vec::new();
-    find_files(root, root, EVAL_INFO, &mut files)?;
-    let mut res = SweepResults::default();
-    for f in &files {
-        match parse_record(root, f)? {
-            Some(r) => res.records.push(r),
-            None => res.skipped.push(format!(
-                "{}: no `sweep_job` block (not written by a sweep)",
-                f.display()
-            )),
-        }
-    }
-    let plan = root.join(PLAN);
-    if plan.is_file() {
-        let p = read_json(&plan)?;
-        if let Some(t) = p.get("tasks").and_then(|t| t.as_array()) {
-            res.tasks = t
-                .iter()
-                .filter_map(|v| v.as_str().map(str::to_string))
-                .collect();
-        }
-        if let Some(v) = p.get("variants").and_then(|t| t.as_array()) {
-            res.variants = v
-                .iter()
-                .filter_map(|v| v.get("label").and_then(|l| l.as_str()).map(str::to_string))
-                .collect();
-        }
-    }
-    // Anything not in the plan (an older plan, a merged directory) goes last, in order seen.
-    let mut by_index: Vec<(usize, String)> = Vec::new();
-    for r in &res.records {
-        if !res.tasks.contains(&r.task) {
-            res.tasks.push(r.task.clone());
-        }
-        if !res.variants.contains(&r.variant) && !by_index.iter().any(|(_, l)| l == &r.variant) {
-            by_index.push((r.variant_index.unwrap_or(usize::MAX), r.variant.clone()));
-        }
-    }
-    by_index.sort();
-    res.variants.extend(by_index.into_iter().map(|(_, l)| l));
-    Ok(res)
-}
 
 /// One (row, task) cell.
 #[derive(Debug, Clone, PartialEq)]
@@ -321,7 +84,7 @@ pub struct Table {
 
 /// The cell of one (row, task): the records are that cell's training seeds.
 pub fn cell_of(records: &[&EvalRecord]) -> Cell {
-    let mut per_seed: Vec<(u64, f64)> = records.iter().map(|r| (r.seed, r.rate())).collect();
+    let mut per_seed: Vec<(u64, f64)> = records.iter().map(|r| (r.job.seed, r.rate())).collect();
     per_seed.sort_by_key(|p| p.0);
     let rates: Vec<f64> = per_seed.iter().map(|p| p.1).collect();
     let successes = records.iter().map(|r| r.successes).sum();
@@ -334,6 +97,21 @@ pub fn cell_of(records: &[&EvalRecord]) -> Cell {
         successes,
         episodes,
     }
+}
+
+/// One cell per task of `records` (None for a task without results).
+pub fn cells_by_task(records: &[&EvalRecord], tasks: &[String]) -> Vec<Option<Cell>> {
+    tasks
+        .iter()
+        .map(|t| {
+            let rs: Vec<&EvalRecord> = records
+                .iter()
+                .copied()
+                .filter(|r| &r.job.task == t)
+                .collect();
+            (!rs.is_empty()).then(|| cell_of(&rs))
+        })
+        .collect()
 }
 
 /// The `Avg` cell of a row's cells (None when no cell has results).
@@ -379,35 +157,28 @@ pub fn build_table(records: &[EvalRecord], tasks: &[String], variants: &[String]
     let mut tasks = tasks.to_vec();
     let mut variants = variants.to_vec();
     for r in records {
-        if !tasks.contains(&r.task) {
-            tasks.push(r.task.clone());
+        if !tasks.contains(&r.job.task) {
+            tasks.push(r.job.task.clone());
         }
-        if !variants.contains(&r.variant) {
-            variants.push(r.variant.clone());
+        if !variants.contains(&r.job.variant) {
+            variants.push(r.job.variant.clone());
         }
     }
     // Only columns with at least one result.
-    tasks.retain(|t| records.iter().any(|r| &r.task == t));
-    let demo_counts: BTreeSet<usize> = records.iter().map(|r| r.n_demos).collect();
+    tasks.retain(|t| records.iter().any(|r| &r.job.task == t));
+    let demo_counts: BTreeSet<usize> = records.iter().map(|r| r.job.n_demos).collect();
     let many_demos = demo_counts.len() > 1;
     let mut rows = Vec::new();
     for v in &variants {
         for &n in &demo_counts {
             let mine: Vec<&EvalRecord> = records
                 .iter()
-                .filter(|r| &r.variant == v && r.n_demos == n)
+                .filter(|r| &r.job.variant == v && r.job.n_demos == n)
                 .collect();
             if mine.is_empty() {
                 continue;
             }
-            let cells: Vec<Option<Cell>> = tasks
-                .iter()
-                .map(|t| {
-                    let rs: Vec<&EvalRecord> =
-                        mine.iter().copied().filter(|r| &r.task == t).collect();
-                    (!rs.is_empty()).then(|| cell_of(&rs))
-                })
-                .collect();
+            let cells = cells_by_task(&mine, &tasks);
             let avg = avg_of(&cells);
             rows.push(Row {
                 label: if many_demos {
@@ -435,35 +206,30 @@ fn bare_task(id: &str) -> &str {
         .unwrap_or(id)
 }
 
-/// A cell as printed: `mean ± std [lo, hi]` in percent (no `±` with one seed).
-pub fn format_cell(c: &Cell) -> String {
-    let sd = if c.per_seed.len() >= 2 {
-        format!(" ± {}", pct(c.std))
+/// `mean ± std [lo, hi]` in percent, without `± std` over fewer than two seeds.
+fn format_stat(mean: f64, std: f64, n_seeds: usize, ci: (f64, f64)) -> String {
+    let sd = if n_seeds >= 2 {
+        format!(" ± {}", pct(std))
     } else {
         String::new()
     };
     format!(
         "{}{sd} [{:.0}, {:.0}]",
-        pct(c.mean),
-        100.0 * c.ci.0,
-        100.0 * c.ci.1
+        pct(mean),
+        100.0 * ci.0,
+        100.0 * ci.1
     )
+}
+
+/// A cell as printed: `mean ± std [lo, hi]` in percent (no `±` with one seed).
+pub fn format_cell(c: &Cell) -> String {
+    format_stat(c.mean, c.std, c.per_seed.len(), c.ci)
 }
 
 /// The `Avg` cell as printed (`*` marks an average over only some of the tasks).
 pub fn format_avg(a: &AvgCell) -> String {
-    let sd = if a.seeds.len() >= 2 {
-        format!(" ± {}", pct(a.std))
-    } else {
-        String::new()
-    };
-    format!(
-        "{}{sd} [{:.0}, {:.0}]{}",
-        pct(a.mean),
-        100.0 * a.ci.0,
-        100.0 * a.ci.1,
-        if a.complete { "" } else { "*" }
-    )
+    let mark = if a.complete { "" } else { "*" };
+    format!("{}{mark}", format_stat(a.mean, a.std, a.seeds.len(), a.ci))
 }
 
 impl Table {
@@ -637,9 +403,6 @@ fn finish_csv(w: csv::Writer<Vec<u8>>) -> Result<String, HarnessError> {
     })
 }
 
-/// Files written by [`write_tables`].
-pub const TABLE_FILES: [&str; 3] = ["table.md", "table.csv", "cells.csv"];
-
 /// Builds the table of a sweep directory and writes `table.md`, `table.csv` (paper-shaped)
 /// and `cells.csv` (every statistic) into it.
 pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> {
@@ -659,4 +422,22 @@ pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> 
     write_atomic(&root.join(TABLE_FILES[1]), table.wide_csv()?.as_bytes())?;
     write_atomic(&root.join(TABLE_FILES[2]), table.long_csv()?.as_bytes())?;
     Ok((table, res))
+}
+
+/// `segbench table DIR`: prints the Markdown table and writes the table files.
+pub fn run(dir: &Path) -> Result<(), HarnessError> {
+    let (table, res) = write_tables(dir)?;
+    for s in &res.skipped {
+        eprintln!("skipped {s}");
+    }
+    print!("{}", table.markdown());
+    println!(
+        "wrote {}",
+        TABLE_FILES
+            .iter()
+            .map(|f| dir.join(f).display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
 }

@@ -1,5 +1,8 @@
 //! `segbench tasks`: the task table (horizon, observation size, keypose count) and the
 //! scripted experts' success check over many seeds.
+//!
+//! Also home of the expert rollout ([`run_expert_with`]) that `collect` and the policy
+//! bench record demonstrations with; [`run`] is the subcommand.
 
 use std::time::Instant;
 
@@ -8,6 +11,7 @@ use segbench_core::{Action, Env};
 use segbench_envs::registry::{self, Backend};
 
 use crate::error::HarnessError;
+use crate::progress;
 
 /// One row of `segbench tasks`.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -183,5 +187,87 @@ pub fn check_expert(
         episodes: seeds as usize,
         mean_steps: steps as f64 / seeds.max(1) as f64,
         steps_per_s: steps as f64 / secs,
+    })
+}
+
+/// Lowest expert success rate `segbench tasks --check-experts` accepts.
+pub const EXPERT_FLOOR: f64 = 0.95;
+
+fn print_task_table(only: Option<&[String]>) {
+    println!("| task | backend | horizon | obs dim | keyposes (expert, seed 0) |");
+    println!("|---|---|---:|---:|---:|");
+    for r in task_rows() {
+        if only.is_some_and(|ids| !ids.iter().any(|s| r.id.starts_with(s.as_str()))) {
+            continue;
+        }
+        let opt = |v: Option<usize>| v.map_or("-".to_string(), |v| v.to_string());
+        println!(
+            "| {} | {} | {} | {} | {} |{}",
+            r.id,
+            r.backend,
+            r.max_steps,
+            opt(r.obs_dim),
+            opt(r.keyposes),
+            r.note.map(|n| format!(" {n}")).unwrap_or_default()
+        );
+    }
+}
+
+/// `segbench tasks [--check-experts] [--seeds N] [--task a,b]`: the task table, or each
+/// expert's success over seeds `0..seeds` (fails when one is below [`EXPERT_FLOOR`]).
+pub fn run(check_experts: bool, seeds: u64, task: Option<&str>) -> Result<(), HarnessError> {
+    let listed: Option<Vec<String>> =
+        task.map(|list| list.split(',').map(|s| s.trim().to_string()).collect());
+    if !check_experts {
+        print_task_table(listed.as_deref());
+        return Ok(());
+    }
+    let selected = listed.unwrap_or_else(|| {
+        registry::TASKS
+            .iter()
+            .filter(|t| t.backend == Backend::Native)
+            .map(|t| t.id.to_string())
+            .collect()
+    });
+    let mut results = Vec::new();
+    for id in &selected {
+        let bar = progress::bar(seeds, &format!("expert {id}"));
+        let (mut ok, mut done) = (0u64, 0u64);
+        let check = check_expert(id, seeds, &mut |s| {
+            done += 1;
+            ok += u64::from(s);
+            bar.set_message(format!("expert {id} {ok}/{done}"));
+            bar.inc(1);
+        })?;
+        bar.finish_and_clear();
+        results.push(check);
+    }
+    println!("| task | expert success | episodes | mean steps | steps/s |");
+    println!("|---|---:|---:|---:|---:|");
+    let mut below = Vec::new();
+    for c in &results {
+        let rate = c.successes as f64 / c.episodes.max(1) as f64;
+        if rate < EXPERT_FLOOR {
+            below.push(c.id.clone());
+        }
+        println!(
+            "| {} | {:.1}% | {} | {:.1} | {:.0} |",
+            c.id,
+            100.0 * rate,
+            c.episodes,
+            c.mean_steps,
+            c.steps_per_s
+        );
+    }
+    if below.is_empty() {
+        return Ok(());
+    }
+    Err(HarnessError::Invalid {
+        what: "scripted experts".into(),
+        value: format!("{} below 95% success", below.join(", ")),
+        accepted: format!(
+            "at least {:.0}% success on every task",
+            100.0 * EXPERT_FLOOR
+        ),
     })
 }

@@ -18,9 +18,9 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
+use super::table::{avg_of, cells_by_task};
 use crate::error::HarnessError;
-use crate::sweep::run::RECON_CSV;
-use crate::table::{avg_of, cell_of, load_results, EvalRecord, SweepResults};
+use crate::results::{load_results, EvalRecord, SweepResults, PLOTS_DIR, RECON_CSV};
 
 /// A plotted curve family: x key, file stem, title and axis label.
 #[derive(Debug, Clone)]
@@ -107,13 +107,14 @@ fn lookup_path<'a>(v: &'a serde_json::Value, dotted: &str) -> Option<&'a serde_j
 
 /// The numeric value of setting `key` for a record (None when it has none).
 pub fn x_value(r: &EvalRecord, key: &str) -> Option<f64> {
+    let job = &r.job;
     if key == "n_demos" {
-        return Some(r.n_demos as f64);
+        return Some(job.n_demos as f64);
     }
-    if let Some(v) = r.eval_sets.get(key).or_else(|| r.train_sets.get(key)) {
+    if let Some(v) = job.eval_sets.get(key).or_else(|| job.train_sets.get(key)) {
         return v.parse().ok();
     }
-    let cfg = r.train_config.as_ref()?;
+    let cfg = &r.train_config;
     lookup_path(cfg, key)
         .or_else(|| lookup_path(cfg, &format!("inference.{key}")))
         .and_then(|v| v.as_f64())
@@ -136,11 +137,11 @@ pub fn curves(records: &[EvalRecord], key: &str, tasks: &[String]) -> Vec<Curve>
                 .collect()
         };
         (
-            r.policy.clone(),
-            r.profile.clone(),
-            strip(&r.train_sets),
-            strip(&r.eval_sets),
-            (key != "n_demos").then_some(r.n_demos),
+            r.job.policy.clone(),
+            r.job.profile.clone(),
+            strip(&r.job.train_sets),
+            strip(&r.job.eval_sets),
+            (key != "n_demos").then_some(r.job.n_demos),
         )
     };
     // Series in order of first appearance (records come in plan order).
@@ -158,7 +159,10 @@ pub fn curves(records: &[EvalRecord], key: &str, tasks: &[String]) -> Vec<Curve>
         let at = groups.entry(s).or_default().entry(x.to_bits()).or_default();
         // Two variants with identical settings (e.g. "RAND" and an explicit "L=25" row) are
         // the same evaluation; count each (task, seed) once.
-        if !at.iter().any(|o| o.task == r.task && o.seed == r.seed) {
+        if !at
+            .iter()
+            .any(|o| o.job.task == r.job.task && o.job.seed == r.job.seed)
+        {
             at.push(r);
         }
     }
@@ -178,14 +182,7 @@ pub fn curves(records: &[EvalRecord], key: &str, tasks: &[String]) -> Vec<Curve>
         let mut points: Vec<CurvePoint> = by_x
             .iter()
             .map(|(bits, rs)| {
-                let cells: Vec<_> = tasks
-                    .iter()
-                    .map(|t| {
-                        let mine: Vec<&EvalRecord> =
-                            rs.iter().copied().filter(|r| &r.task == t).collect();
-                        (!mine.is_empty()).then(|| cell_of(&mine))
-                    })
-                    .collect();
+                let cells = cells_by_task(rs, tasks);
                 let avg = avg_of(&cells)
                     .map(|a| (a.mean, a.ci.0, a.ci.1))
                     .unwrap_or_default();
@@ -230,9 +227,9 @@ pub fn curves(records: &[EvalRecord], key: &str, tasks: &[String]) -> Vec<Curve>
     out
 }
 
-type DrawResult<T> = Result<T, Box<dyn std::error::Error>>;
+pub(crate) type DrawResult<T> = Result<T, Box<dyn std::error::Error>>;
 
-fn draw_err(path: &Path, e: Box<dyn std::error::Error>) -> HarnessError {
+pub(crate) fn draw_err(path: &Path, e: Box<dyn std::error::Error>) -> HarnessError {
     HarnessError::Format {
         path: path.display().to_string(),
         message: format!("drawing the plot: {e}"),
@@ -256,13 +253,31 @@ fn tick(v: f64) -> String {
     s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
-fn pad_range(lo: f64, hi: f64) -> (f64, f64) {
+pub(crate) fn pad_range(lo: f64, hi: f64) -> (f64, f64) {
     if (hi - lo).abs() < 1e-12 {
         (lo - 1.0, hi + 1.0)
     } else {
         let p = 0.06 * (hi - lo);
         (lo - p, hi + p)
     }
+}
+
+/// The series legend of a panel, boxed at `position`.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> DrawResult<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(position)
+        .label_font(("sans-serif", 14))
+        .draw()?;
+    Ok(())
 }
 
 /// Draws one curve figure: an average panel plus one panel per task.
@@ -342,13 +357,7 @@ pub fn draw_curves(
                 }))?;
             }
             if panel.is_none() {
-                chart
-                    .configure_series_labels()
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .position(SeriesLabelPosition::LowerRight)
-                    .label_font(("sans-serif", 14))
-                    .draw()?;
+                draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
             }
         }
         root.present()?;
@@ -405,8 +414,8 @@ pub fn recon_data(
             let dirs: BTreeSet<&String> = res
                 .records
                 .iter()
-                .filter(|r| &r.task == task && &r.variant == v)
-                .filter_map(|r| r.train_dir.as_ref())
+                .filter(|r| &r.job.task == task && &r.job.variant == v)
+                .map(|r| &r.job.train_dir)
                 .collect();
             let mut values = Vec::new();
             for d in dirs {
@@ -484,13 +493,7 @@ pub fn draw_recon(path: &Path, data: &ReconData) -> Result<(), HarnessError> {
                         PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
                     });
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperLeft)
-                .label_font(("sans-serif", 14))
-                .draw()?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
         }
         root.present()?;
         Ok(())
@@ -532,7 +535,7 @@ pub fn plot_sweep(
     recon_variant: Option<&str>,
 ) -> Result<PlotReport, HarnessError> {
     let res = load_results(root)?;
-    let dir = root.join("plots");
+    let dir = root.join(PLOTS_DIR);
     std::fs::create_dir_all(&dir).map_err(|source| HarnessError::Io {
         path: dir.display().to_string(),
         source,
@@ -541,7 +544,7 @@ pub fn plot_sweep(
     let tasks: Vec<String> = res
         .tasks
         .iter()
-        .filter(|t| res.records.iter().any(|r| &r.task == *t))
+        .filter(|t| res.records.iter().any(|r| &r.job.task == *t))
         .cloned()
         .collect();
     for spec in specs {
@@ -568,4 +571,27 @@ pub fn plot_sweep(
         report.written.push(path);
     }
     Ok(report)
+}
+
+/// `segbench plot DIR [--x KEY ...] [--recon-variant LABEL]`: the default curves plus one
+/// per extra key, and the reconstruction histogram.
+pub fn run(
+    dir: &Path,
+    extra_x: &[String],
+    recon_variant: Option<&str>,
+) -> Result<(), HarnessError> {
+    let mut specs = default_curves();
+    for k in extra_x {
+        if !specs.iter().any(|s| &s.key == k) {
+            specs.push(CurveSpec::generic(k));
+        }
+    }
+    let report = plot_sweep(dir, &specs, recon_variant)?;
+    for s in &report.skipped {
+        println!("no plot {s}");
+    }
+    for p in &report.written {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
 }

@@ -4,16 +4,17 @@
 //! are kept, so seeds whose expert fails are skipped and the file records which seed each
 //! demo came from (`env_args.env_kwargs.demo_seeds`). The file is written through a temporary
 //! name and renamed at the end, so an interrupted collection leaves no partial dataset.
+//! [`collect`] is the library call (sweeps run it); [`run`] is the subcommand.
 
 use std::path::Path;
 
-use segbench_core::dataset::{DatasetWriter, Demo};
 use segbench_core::Observation;
+use segbench_data::{DatasetWriter, Demo};
 use segbench_envs::registry;
 
+use super::tasks::run_expert_with;
 use crate::error::HarnessError;
 use crate::progress;
-use crate::tasks_cmd::run_expert_with;
 
 /// What a collection did.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -114,4 +115,19 @@ pub fn collect(
         attempts,
         seeds,
     })
+}
+
+/// `segbench collect --task T --episodes N --out F`: collects with a progress bar and
+/// prints what it kept.
+pub fn run(task: &str, episodes: usize, out: &Path) -> Result<(), HarnessError> {
+    let report = collect(task, episodes, out, true)?;
+    println!(
+        "wrote {} demos ({} attempts, {} failed) of {} to {}",
+        report.kept,
+        report.attempts,
+        report.attempts - report.kept,
+        report.task,
+        out.display()
+    );
+    Ok(())
 }

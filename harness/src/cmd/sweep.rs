@@ -1,17 +1,18 @@
-//! The `sweep`, `table` and `plot` subcommands: argument handling and printing around the
-//! library calls, kept here so the binary's `main.rs` only dispatches.
+//! `segbench sweep`: argument handling and printing around [`crate::sweep`]'s expansion
+//! and runner (`--dry-run` lists every job of the shard with its status).
 
 use std::path::{Path, PathBuf};
 
-use super::graph::load_sweep;
-use super::run::{plan_status, run_sweep, RunOptions, Status};
-use super::shard::Shard;
 use crate::error::HarnessError;
+use crate::sweep::graph::load_sweep;
+use crate::sweep::run::{run_sweep, RunOptions};
+use crate::sweep::shard::Shard;
+use crate::sweep::status::{plan_status, Status};
 
 /// `segbench sweep CONFIG [--out DIR] [--shard i/n] [--dry-run] [--replace-stale]`.
 ///
 /// Fails (after running everything it could) when any job failed.
-pub fn sweep(
+pub fn run(
     config: &Path,
     out: Option<PathBuf>,
     shard: Option<&str>,
@@ -32,7 +33,7 @@ pub fn sweep(
         replace_stale,
     };
     if dry_run {
-        let lines = plan_status(&graph, &opts);
+        let lines = plan_status(&graph, opts.shard, &opts.out)?;
         println!(
             "sweep {} ({}): {} variants x {} tasks; {} collect, {} train, {} eval jobs in total",
             graph.name,
@@ -75,44 +76,4 @@ pub fn sweep(
         accepted: "every job succeeding (fix the cause and rerun: finished jobs are skipped)"
             .into(),
     })
-}
-
-/// `segbench table DIR`: prints the Markdown table and writes the table files.
-pub fn table(dir: &Path) -> Result<(), HarnessError> {
-    let (table, res) = crate::table::write_tables(dir)?;
-    for s in &res.skipped {
-        eprintln!("skipped {s}");
-    }
-    print!("{}", table.markdown());
-    println!(
-        "wrote {}",
-        crate::table::TABLE_FILES
-            .iter()
-            .map(|f| dir.join(f).display().to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
-    Ok(())
-}
-
-/// `segbench plot DIR [--x KEY ...] [--recon-variant LABEL]`.
-pub fn plot(
-    dir: &Path,
-    extra_x: &[String],
-    recon_variant: Option<&str>,
-) -> Result<(), HarnessError> {
-    let mut specs = crate::plot::default_curves();
-    for k in extra_x {
-        if !specs.iter().any(|s| &s.key == k) {
-            specs.push(crate::plot::CurveSpec::generic(k));
-        }
-    }
-    let report = crate::plot::plot_sweep(dir, &specs, recon_variant)?;
-    for s in &report.skipped {
-        println!("no plot {s}");
-    }
-    for p in &report.written {
-        println!("wrote {}", p.display());
-    }
-    Ok(())
 }

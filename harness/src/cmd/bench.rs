@@ -1,17 +1,17 @@
-//! The `bench` subcommand: argument handling and orchestration around the measurements,
-//! kept here so the binary's `main.rs` only dispatches.
+//! `segbench bench`: argument handling and orchestration around the measurements of
+//! [`crate::bench`] (environments, policies, the PyTorch reference, the report).
 
 use std::path::PathBuf;
 
 use segbench_envs::registry::Backend;
 
-use super::envs::bench_envs;
-use super::policies::{bench_policies, PolicyBenchConfig};
-use super::reference::{
+use crate::bench::envs::bench_envs;
+use crate::bench::policies::{bench_policies, PolicyBenchConfig};
+use crate::bench::reference::{
     compare, default_python, run_reference, torch_spec, torch_version, TorchMode, TorchResults,
     INSTALL_HINT,
 };
-use super::report::{render_markdown, write_report, BenchReport, MachineInfo, TorchStatus};
+use crate::bench::report::{render_markdown, write_report, BenchReport, MachineInfo, TorchStatus};
 use crate::error::HarnessError;
 
 /// What `segbench bench` accepts as its target.

@@ -1,21 +1,25 @@
 //! `segbench train`: demos (robomimic HDF5) -> a trained policy checkpoint.
 //!
-//! Writes `<out>/model.safetensors`, its JSON sidecar, and `<out>/train_info.json` with the
-//! fully resolved config and a summary; `--dump-recon` adds the per-sample DDIM
-//! reconstruction RMSE as CSV (the paper's threshold statistics). The demo file may be
-//! segbench's own or a real robomimic low-dim dataset (7-d OSC_POSE actions), told apart by
-//! the action width and converted on load by [`crate::robomimic_import`].
+//! Writes `<out>/model.safetensors`, its JSON sidecar, and `<out>/train_info.json` (a
+//! [`TrainInfo`]: the fully resolved config and a summary); `--dump-recon` adds the
+//! per-sample DDIM reconstruction RMSE as CSV (the paper's threshold statistics). The demo
+//! file may be segbench's own or a real robomimic low-dim dataset (7-d OSC_POSE actions),
+//! told apart by the action width and converted on load by [`segbench_data::robomimic`].
+//! [`train`] is the library call (sweeps run it); [`run`] is the subcommand around it.
 
 use std::path::{Path, PathBuf};
 
-use segbench_core::dataset::{dataset_hash, Dataset};
+use segbench_data::robomimic::{self, DatasetFormat, ImportReport};
+use segbench_data::{dataset_hash, Dataset};
+use segbench_policies::api::TrainRequest;
 use segbench_policies::cond_model::TrainProgress;
-use segbench_policies::registry::{self, TrainRequest};
-use segbench_policies::segdiff::TrainEpisode;
+use segbench_policies::registry;
+use segbench_policies::samples::TrainEpisode;
 
-use crate::atomic::{write_atomic, write_json_atomic};
-use crate::error::HarnessError;
-use crate::robomimic_import::{self, ImportReport};
+use crate::atomic::write_atomic;
+use crate::error::{policy_err, HarnessError};
+use crate::progress;
+use crate::results::{weights_path, write_result, TrainInfo, TRAIN_INFO};
 
 /// What to train.
 #[derive(Debug, Clone)]
@@ -42,18 +46,13 @@ pub struct TrainJob {
     pub dump_recon: Option<PathBuf>,
 }
 
-/// Weights file inside a training output directory.
-pub fn weights_path(out: &Path) -> PathBuf {
-    out.join("model.safetensors")
-}
-
 /// Reads demos (either format) as the policies see them, returning them with the dataset
 /// and, for a converted robomimic file, the import report.
 pub fn load_episodes(
     path: &Path,
     max_demos: Option<usize>,
 ) -> Result<(Vec<TrainEpisode>, Dataset, Option<ImportReport>), HarnessError> {
-    let (ds, import) = robomimic_import::open_any(path)?;
+    let (ds, import) = robomimic::open_any(path)?;
     let n = max_demos.unwrap_or(ds.demos.len());
     if n > ds.demos.len() {
         return Err(HarnessError::Invalid {
@@ -86,7 +85,7 @@ pub fn dataset_task(ds: &Dataset) -> Option<String> {
 pub fn train(
     job: &TrainJob,
     progress: &mut dyn FnMut(TrainProgress),
-) -> Result<serde_json::Value, HarnessError> {
+) -> Result<TrainInfo, HarnessError> {
     let entry = registry::lookup(&job.policy).map_err(|e| policy_err(&job.policy, e))?;
     let (episodes, ds, import) = load_episodes(&job.demos, job.max_demos)?;
     let task = match (dataset_task(&ds), &job.task) {
@@ -131,22 +130,26 @@ pub fn train(
     };
     let t0 = std::time::Instant::now();
     let out = (entry.train)(&req, progress).map_err(|e| policy_err(&job.policy, e))?;
-    let info = serde_json::json!({
-        "policy": job.policy,
-        "task": task,
-        "demos": job.demos.display().to_string(),
-        "dataset_format": if import.is_some() { "robomimic" } else { "segbench" },
-        "import": import,
-        "num_demos": episodes.len(),
-        "dataset_sha256": hash,
-        "seed": job.seed,
-        "profile": job.profile,
-        "config": out.resolved_config,
-        "summary": out.summary,
-        "train_s": t0.elapsed().as_secs_f64(),
-        "weights": out.weights.display().to_string(),
-    });
-    write_json_atomic(&job.out.join("train_info.json"), &info)?;
+    let info = TrainInfo {
+        policy: job.policy.clone(),
+        task,
+        demos: job.demos.display().to_string(),
+        dataset_format: if import.is_some() {
+            DatasetFormat::Robomimic
+        } else {
+            DatasetFormat::Segbench
+        },
+        import,
+        num_demos: episodes.len(),
+        dataset_sha256: hash,
+        seed: job.seed,
+        profile: job.profile.clone(),
+        config: out.resolved_config,
+        summary: out.summary,
+        train_s: t0.elapsed().as_secs_f64(),
+        weights: out.weights.display().to_string(),
+    };
+    write_result(&job.out.join(TRAIN_INFO), &info)?;
     if let Some(csv_path) = &job.dump_recon {
         let mut s = String::from("sample,rmse\n");
         for (i, r) in &out.recon {
@@ -157,7 +160,21 @@ pub fn train(
     Ok(info)
 }
 
-/// Converts a policy-engine error into a harness error naming the policy.
-pub fn policy_err(policy: &str, e: segbench_policies::EngineError) -> HarnessError {
-    HarnessError::Policy(e.into_policy_error(policy))
+/// `segbench train ...`: trains with a progress bar, prints the summary and the weights path.
+pub fn run(job: &TrainJob) -> Result<(), HarnessError> {
+    let bar = progress::bar(1, &format!("train {}", job.policy));
+    let info = train(job, &mut |p| {
+        bar.set_length(p.total);
+        bar.set_position(p.step);
+        bar.set_message(format!("train {} loss {:.4}", job.policy, p.mean_loss));
+    })?;
+    bar.finish_and_clear();
+    let summary =
+        serde_json::to_string_pretty(&info.summary).map_err(|e| HarnessError::Format {
+            path: TRAIN_INFO.into(),
+            message: e.to_string(),
+        })?;
+    println!("{summary}");
+    println!("wrote {}", weights_path(&job.out).display());
+    Ok(())
 }

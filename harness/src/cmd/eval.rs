@@ -1,0 +1,142 @@
+//! `segbench eval`: roll a checkpoint out on held-out seeds and write `eval_info.json`.
+//!
+//! The output is an [`EvalInfo`], LeRobot's eval_info layout: `per_episode` records and an
+//! `aggregated` block (`pc_success` in percent, as LeRobot prints it, plus `success_rate` as
+//! a fraction), with the inference overrides and the checkpoint they applied to. [`eval`] is
+//! the library call (sweeps run it); [`run`] is the subcommand around it.
+
+use std::path::PathBuf;
+
+use segbench_core::EpisodeRecord;
+use segbench_envs::registry as envs;
+
+use crate::checkpoint::{resolve_checkpoint, Checkpoint};
+use crate::error::HarnessError;
+use crate::progress;
+use crate::results::{write_result, Aggregated, EvalInfo, EVAL_INFO};
+use crate::rollout::{evaluate, RolloutConfig};
+
+/// What to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalJob {
+    /// Checkpoint weights path (or a training output directory).
+    pub checkpoint: PathBuf,
+    /// Task override (default: the checkpoint's task).
+    pub task: Option<String>,
+    /// Inference overrides (`mode`, `eta`, `delta`, `inversion_steps`, ...).
+    pub overrides: Vec<(String, String)>,
+    /// Episodes, batch size and seeds.
+    pub rollout: RolloutConfig,
+    /// Where to write eval_info.json (None = don't write).
+    pub out: Option<PathBuf>,
+}
+
+/// Runs an evaluation; `on_episode` sees each finished episode.
+pub fn eval(
+    job: &EvalJob,
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+) -> Result<EvalInfo, HarnessError> {
+    let ckpt = Checkpoint::open(&job.checkpoint)?;
+    let task = job.task.as_deref().unwrap_or(&ckpt.meta.task);
+    let device = candle_core::Device::Cpu;
+    let mut policy = ckpt.load(&job.overrides, &device)?;
+    let entry = envs::lookup(task)?;
+    let make = || -> Result<Box<dyn segbench_core::Env>, HarnessError> { Ok((entry.make)()?) };
+    let t0 = std::time::Instant::now();
+    let records = evaluate(&make, policy.as_mut(), &job.rollout, on_episode)?;
+    let info = EvalInfo {
+        task: entry.id.to_string(),
+        policy: policy.name().to_string(),
+        checkpoint: ckpt.weights.display().to_string(),
+        overrides: job.overrides.iter().cloned().collect(),
+        rollout: job.rollout.clone(),
+        aggregated: Aggregated::of(&records, t0.elapsed().as_secs_f64()),
+        per_episode: records,
+        sweep_job: None,
+    };
+    if let Some(out) = &job.out {
+        write_result(out, &info)?;
+    }
+    Ok(info)
+}
+
+/// The command line's inference settings.
+#[derive(Debug, Clone, Default)]
+pub struct EvalOverrides {
+    /// SegDiff inference mode.
+    pub mode: Option<String>,
+    /// SegDiff update factor eta.
+    pub eta: Option<f32>,
+    /// SegDiff threshold.
+    pub delta: Option<String>,
+    /// DDIM inversion steps.
+    pub inversion_steps: Option<usize>,
+    /// DDIM sampling steps.
+    pub sampling_steps: Option<usize>,
+    /// Other `key=value` overrides (`--set`), applied first.
+    pub sets: Vec<(String, String)>,
+}
+
+impl EvalOverrides {
+    /// As `key=value` pairs: `--set` ones, then the named flags that were given.
+    pub fn pairs(self) -> Vec<(String, String)> {
+        let named = [
+            ("mode", self.mode),
+            ("eta", self.eta.map(|v| v.to_string())),
+            ("delta", self.delta),
+            (
+                "inversion_steps",
+                self.inversion_steps.map(|v| v.to_string()),
+            ),
+            ("sampling_steps", self.sampling_steps.map(|v| v.to_string())),
+        ];
+        let mut out = self.sets;
+        out.extend(
+            named
+                .into_iter()
+                .filter_map(|(k, v)| v.map(|v| (k.to_string(), v))),
+        );
+        out
+    }
+}
+
+/// `segbench eval --checkpoint C [...]`: evaluates with a progress bar, writes
+/// eval_info.json (default: next to the weights) and prints the success rate.
+pub fn run(
+    checkpoint: PathBuf,
+    task: Option<String>,
+    overrides: EvalOverrides,
+    rollout: RolloutConfig,
+    out: Option<PathBuf>,
+) -> Result<(), HarnessError> {
+    let out = out.unwrap_or_else(|| {
+        resolve_checkpoint(&checkpoint)
+            .parent()
+            .map(|p| p.join(EVAL_INFO))
+            .unwrap_or_else(|| PathBuf::from(EVAL_INFO))
+    });
+    let episodes = rollout.episodes;
+    let job = EvalJob {
+        checkpoint,
+        task,
+        overrides: overrides.pairs(),
+        rollout,
+        out: Some(out.clone()),
+    };
+    let bar = progress::bar(episodes as u64, "eval");
+    let (mut ok, mut done) = (0usize, 0usize);
+    let info = eval(&job, &mut |r| {
+        done += 1;
+        ok += usize::from(r.success);
+        bar.set_message(format!("eval success {ok}/{done}"));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let agg = &info.aggregated;
+    println!(
+        "{} on {}: success {:.1}% over {} episodes ({:.1} ms/step policy latency)",
+        info.policy, info.task, agg.pc_success, agg.n_episodes, agg.mean_latency_ms
+    );
+    println!("wrote {}", out.display());
+    Ok(())
+}
