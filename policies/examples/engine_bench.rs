@@ -26,6 +26,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use segbench_core::ObsLayout;
 use segbench_policies::act::{kl_divergence, ActConfig, ActNet, ActTokens};
+use segbench_policies::api::RegistryConfig;
 use segbench_policies::codec::ENC_DIM;
 use segbench_policies::common::optim::Optimizer;
 use segbench_policies::common::{randn, ParamStore};
@@ -108,7 +109,7 @@ fn main() -> segbench_policies::Result<()> {
     let layout = ObsLayout::from_sizes(OBS);
     let obs_dim = layout.dim();
     let (wall, cpu, params) = if policy == "act" {
-        let c = ActConfig::profile(size)?;
+        let c = ActConfig::named_profile(size)?;
         let tokens = ActTokens::from_layout(&layout, obs_dim, c.chunk_size)?;
         let mut store = ParamStore::new(&dev);
         let net = ActNet::new(&c.net, &tokens, &mut store.builder(0))?;
@@ -141,12 +142,12 @@ fn main() -> segbench_policies::Result<()> {
     } else {
         let (net_cfg, horizon, diffusion, train, bs, ss) = match policy {
             "segdiff" => {
-                let c = SegDiffConfig::profile(size)?;
+                let c = SegDiffConfig::named_profile(size)?;
                 let ss = c.inference.sampling_steps;
                 (c.net, c.interp_len, c.diffusion, c.train, c.batch_size, ss)
             }
             "dp" => {
-                let c = DpConfig::profile(size)?;
+                let c = DpConfig::named_profile(size)?;
                 let ss = c.inference.sampling_steps;
                 (c.net, c.horizon, c.diffusion, c.train, c.batch_size, ss)
             }

@@ -31,8 +31,10 @@ pub struct TrainProgress {
     pub mean_loss: f32,
 }
 
-/// Everything a trainer needs.
-pub struct TrainRequest<'a> {
+/// The demonstrations a policy trains from and where they came from: what a policy's own
+/// trainer function takes (the registry resolves the config around it).
+#[derive(Debug, Clone, Copy)]
+pub struct TrainData<'a> {
     /// Demonstrations.
     pub episodes: &'a [TrainEpisode],
     /// Task id.
@@ -41,6 +43,14 @@ pub struct TrainRequest<'a> {
     pub obs_layout: &'a ObsLayout,
     /// SHA-256 of the demo file.
     pub dataset_hash: &'a str,
+    /// Device.
+    pub device: &'a Device,
+}
+
+/// Everything a registry trainer needs: the data, and the config to resolve.
+pub struct TrainRequest<'a> {
+    /// Demonstrations and their provenance.
+    pub data: TrainData<'a>,
     /// `quick` or `paper`.
     pub profile: &'a str,
     /// Optional TOML text overriding the profile.
@@ -51,8 +61,6 @@ pub struct TrainRequest<'a> {
     pub seed: u64,
     /// Where to write the weights (`.safetensors`; sidecar next to it).
     pub out: &'a Path,
-    /// Device.
-    pub device: &'a Device,
 }
 
 /// What a trainer returns.
@@ -188,36 +196,59 @@ impl TorchWorkload {
 /// A trained model as the registry's generic train / load entries see it: every policy's
 /// model type implements this once, and [`entry`] builds its [`PolicyEntry`].
 pub trait RegisteredModel: Sized {
-    /// The training config (profile, TOML and `--set` resolution).
+    /// The training config (profile, TOML and `--set` resolution); it names the inference
+    /// settings type.
     type Config: RegistryConfig;
-    /// The inference settings stored in the checkpoint and overridable at load time.
-    type Inference: InferenceOverrides;
     /// The runtime policy.
     type Runtime: Policy + 'static;
-    /// Trains on the request's demonstrations with the resolved config; returns the model
-    /// and per-sample reconstruction RMSE `(sample, rmse)` where the policy measures it.
+    /// Trains on the demonstrations with the resolved config.
     fn train(
-        req: &TrainRequest,
+        data: &TrainData,
         cfg: &Self::Config,
         progress: &mut dyn FnMut(TrainProgress),
-    ) -> Result<(Self, Vec<(usize, f32)>)>;
+    ) -> Result<Trained<Self>>;
     /// Saves weights and sidecar atomically at `weights`.
     fn save(&self, weights: &Path) -> Result<()>;
     /// Loads a checkpoint; one of another policy is an error naming it.
     fn load(weights: &Path, device: &Device) -> Result<Self>;
-    /// The short summary written to `train_info.json`.
-    fn summary(&self) -> serde_json::Value;
-    /// Training samples built from the demonstrations.
-    fn train_samples(&self) -> usize;
-    /// Parameter count of the network.
-    fn param_count(&self) -> usize;
-    /// The inference settings stored with the model.
-    fn stored_inference(&self) -> &Self::Inference;
-    /// The default inference settings of a training config (for checking overrides before
-    /// a model exists).
-    fn config_inference(cfg: &Self::Config) -> &Self::Inference;
+    /// Sample and parameter counts and the `train_info.json` summary.
+    fn card(&self) -> ModelCard;
+    /// The resolved config the model was trained with (it holds the stored inference).
+    fn config(&self) -> &Self::Config;
     /// The runtime policy with the given inference settings.
-    fn into_runtime(self, inference: Self::Inference) -> Result<Self::Runtime>;
+    fn into_runtime(self, inference: InferenceOf<Self>) -> Result<Self::Runtime>;
+}
+
+/// The inference settings type of a registered model.
+pub type InferenceOf<M> = <<M as RegisteredModel>::Config as RegistryConfig>::Inference;
+
+/// A freshly trained model and what its training measured.
+#[derive(Debug)]
+pub struct Trained<M> {
+    /// The model.
+    pub model: M,
+    /// Per-sample reconstruction RMSE `(sample, rmse)` where the policy measures it.
+    pub recon: Vec<(usize, f32)>,
+}
+
+impl<M> From<M> for Trained<M> {
+    fn from(model: M) -> Self {
+        Trained {
+            model,
+            recon: Vec::new(),
+        }
+    }
+}
+
+/// What a model tells `train_info.json` about itself.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelCard {
+    /// Training samples built from the demonstrations.
+    pub train_samples: usize,
+    /// Parameter count of the network.
+    pub params: usize,
+    /// The policy's own summary (final losses, policy-specific statistics).
+    pub summary: serde_json::Value,
 }
 
 /// The registry line of a policy whose model implements [`RegisteredModel`].
@@ -248,14 +279,15 @@ fn train_entry<M: RegisteredModel>(
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<TrainOutput> {
     let cfg: M::Config = resolve_profile(req.profile, req.config_toml, req.sets, req.seed)?;
-    let (model, recon) = M::train(req, &cfg, progress)?;
+    let Trained { model, recon } = M::train(&req.data, &cfg, progress)?;
     model.save(req.out)?;
+    let card = model.card();
     Ok(TrainOutput {
         weights: req.out.to_path_buf(),
         resolved_config: config_json(&cfg)?,
-        summary: model.summary(),
-        train_samples: model.train_samples(),
-        params: model.param_count(),
+        summary: card.summary,
+        train_samples: card.train_samples,
+        params: card.params,
         batch_size: cfg.batch_size(),
         recon,
     })
@@ -267,7 +299,7 @@ fn load_entry<M: RegisteredModel>(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let model = M::load(weights, device)?;
-    let inf = with_overrides(model.stored_inference(), overrides)?;
+    let inf = with_overrides(model.config().inference(), overrides)?;
     Ok(Box::new(model.into_runtime(inf)?))
 }
 
@@ -276,8 +308,7 @@ fn check_overrides_entry<M: RegisteredModel>(
     overrides: &[(String, String)],
 ) -> Result<()> {
     let cfg = M::Config::named_profile(profile)?;
-    let inf = with_overrides(M::config_inference(&cfg), overrides)?;
-    inf.check()
+    with_overrides(cfg.inference(), overrides)?.check()
 }
 
 impl std::fmt::Debug for PolicyEntry {
@@ -291,15 +322,34 @@ impl std::fmt::Debug for PolicyEntry {
 
 /// A policy's training config as the registry resolves it: a named profile, then a TOML
 /// file, then dotted overrides, then the run's seed, then the config's own checks.
-pub trait RegistryConfig: Serialize + DeserializeOwned {
-    /// The named profile (`quick` / `paper`); an unknown name is an error naming both.
-    fn named_profile(name: &str) -> Result<Self>;
-    /// Sets the seed of weight initialisation and every training draw.
-    fn set_seed(&mut self, seed: u64);
+pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
+    /// The inference settings the config carries (stored in checkpoints).
+    type Inference: InferenceOverrides;
+    /// The named profiles, `(name, constructor)`, in the order an error lists them.
+    const PROFILES: &'static [(&'static str, fn() -> Self)];
+    /// The seed of weight initialisation and every training draw.
+    fn seed_mut(&mut self) -> &mut u64;
     /// Checks the config's invariants.
     fn check(&self) -> Result<()>;
     /// Training batch size.
     fn batch_size(&self) -> usize;
+    /// The default inference settings.
+    fn inference(&self) -> &Self::Inference;
+    /// The named profile; an unknown name is an error naming it and the known ones.
+    fn named_profile(name: &str) -> Result<Self> {
+        match Self::PROFILES.iter().find(|(n, _)| *n == name) {
+            Some((_, make)) => Ok(make()),
+            None => Err(EngineError::invalid(
+                "profile",
+                name,
+                Self::PROFILES
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            )),
+        }
+    }
 }
 
 /// A policy's inference settings, which checkpoints store and `--set key=value` overrides
@@ -321,7 +371,7 @@ pub fn resolve_profile<C: RegistryConfig>(
     seed: u64,
 ) -> Result<C> {
     let mut c: C = resolve_config(&C::named_profile(profile)?, config_toml, sets)?;
-    c.set_seed(seed);
+    *c.seed_mut() = seed;
     c.check()?;
     Ok(c)
 }

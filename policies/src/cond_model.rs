@@ -7,7 +7,6 @@
 //! training is bit-identical for a given config, data and thread count.
 
 use candle_core::{Device, Tensor};
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -16,6 +15,7 @@ use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::params::ParamStore;
+use crate::common::train_loop::{LossWindow, ShuffledOrder};
 use crate::diffusion::ddim::Ddim;
 use crate::diffusion::schedule::DiffusionConfig;
 use crate::diffusion::train::{DiffusionTrainer, TrainConfig};
@@ -181,41 +181,16 @@ impl CondModel {
         let mut trainer = DiffusionTrainer::for_net(net, &shape, diffusion, train, steps, device)?;
         let mut rng = ChaCha8Rng::seed_from_u64(train.seed);
         rng.set_stream(DATA_STREAM);
-        let mut order: Vec<usize> = (0..samples.n).collect();
-        let mut cursor = order.len();
+        let mut order = ShuffledOrder::new(samples.n);
         let bs = batch_size.min(samples.n).max(1);
         let tdim = samples.target_dim();
-        let report_every = (steps / 50).max(1);
-        let mut loss_acc = 0.0f64;
-        let mut loss_n = 0u64;
+        let mut window = LossWindow::<1>::new(steps);
         for step in 0..steps {
-            let mut xb = Vec::with_capacity(bs * tdim);
-            let mut cb = Vec::with_capacity(bs * n_obs);
-            for _ in 0..bs {
-                if cursor >= order.len() {
-                    order.shuffle(&mut rng);
-                    cursor = 0;
-                }
-                let i = order[cursor];
-                cursor += 1;
-                xb.extend_from_slice(&target[i * tdim..(i + 1) * tdim]);
-                cb.extend_from_slice(&cond[i * n_obs..(i + 1) * n_obs]);
-            }
+            let [xb, cb] = order.gather(&mut rng, bs, [(&target, tdim), (&cond, n_obs)]);
             let x0 = Tensor::from_vec(xb, (bs, samples.horizon, ENC_DIM), device)?;
             let c = Tensor::from_vec(cb, (bs, n_obs), device)?;
             let s = trainer.train_step(&x0, &c)?;
-            loss_acc += f64::from(s.loss);
-            loss_n += 1;
-            if (step + 1) % report_every == 0 || step + 1 == steps {
-                progress(TrainProgress {
-                    step: step + 1,
-                    total: steps,
-                    loss: s.loss,
-                    mean_loss: (loss_acc / loss_n as f64) as f32,
-                });
-                loss_acc = 0.0;
-                loss_n = 0;
-            }
+            window.push(step, [s.loss], progress);
         }
         let spec = CondModelSpec {
             net: net.clone(),

@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 
 use candle_core::Device;
 use segbench_core::{Action, ObsHistory, ObsLayout, Observation, Policy};
-use segbench_policies::api::TrainRequest;
+use segbench_policies::api::{TrainData, TrainRequest};
 use segbench_policies::registry::{self, POLICIES};
 use segbench_policies::samples::TrainEpisode;
 
@@ -90,16 +90,18 @@ fn trained() -> &'static Trained {
                 .join("model.safetensors");
             std::fs::create_dir_all(out.parent().unwrap()).unwrap();
             let req = TrainRequest {
-                episodes: &episodes,
-                task: "synthetic-v0",
-                obs_layout: &layout,
-                dataset_hash: "0000",
+                data: TrainData {
+                    episodes: &episodes,
+                    task: "synthetic-v0",
+                    obs_layout: &layout,
+                    dataset_hash: "0000",
+                    device: &Device::Cpu,
+                },
                 profile,
                 config_toml: None,
                 sets: &sets,
                 seed: 5,
                 out: &out,
-                device: &Device::Cpu,
             };
             let res = (p.train)(&req, &mut |_| {})
                 .unwrap_or_else(|e| panic!("training `{}` ({profile}) failed: {e}", p.name));

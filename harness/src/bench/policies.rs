@@ -23,7 +23,7 @@ use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
 use segbench_core::{Env, ObsHistory, ObsLayout, Policy, Telemetry};
-use segbench_policies::api::{BenchVariant, PolicyEntry, TrainRequest};
+use segbench_policies::api::{BenchVariant, PolicyEntry, TrainData, TrainRequest};
 use segbench_policies::cond_model::TrainProgress;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
@@ -446,16 +446,18 @@ fn train_policy(
     }
     let hash = format!("bench:{task}:{}", demos.len());
     let req = TrainRequest {
-        episodes: demos,
-        task,
-        obs_layout: layout,
-        dataset_hash: &hash,
+        data: TrainData {
+            episodes: demos,
+            task,
+            obs_layout: layout,
+            dataset_hash: &hash,
+            device: &Device::Cpu,
+        },
         profile: size,
         config_toml: None,
         sets: &sets,
         seed: 0,
         out: &weights,
-        device: &Device::Cpu,
     };
     let mut marks = Vec::new();
     let out = (entry.train)(&req, &mut |p| marks.push(Mark::now(p))).map_err(err)?;

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use segbench_data::robomimic::{self, DatasetFormat, ImportReport};
 use segbench_data::{dataset_hash, Dataset};
-use segbench_policies::api::TrainRequest;
+use segbench_policies::api::{TrainData, TrainRequest};
 use segbench_policies::cond_model::TrainProgress;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
@@ -117,16 +117,18 @@ pub fn train(
     })?;
     let device = candle_core::Device::Cpu;
     let req = TrainRequest {
-        episodes: &episodes,
-        task: &task,
-        obs_layout: &ds.layout,
-        dataset_hash: &hash,
+        data: TrainData {
+            episodes: &episodes,
+            task: &task,
+            obs_layout: &ds.layout,
+            dataset_hash: &hash,
+            device: &device,
+        },
         profile: &job.profile,
         config_toml: config_text.as_deref(),
         sets: &job.sets,
         seed: job.seed,
         out: &weights,
-        device: &device,
     };
     let t0 = std::time::Instant::now();
     let out = (entry.train)(&req, progress).map_err(|e| policy_err(&job.policy, e))?;

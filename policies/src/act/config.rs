@@ -217,18 +217,6 @@ impl ActConfig {
         c
     }
 
-    /// Profile names, for error messages.
-    pub const PROFILES: &'static str = "quick, paper";
-
-    /// A named profile.
-    pub fn profile(name: &str) -> Result<Self> {
-        match name {
-            "quick" => Ok(Self::quick()),
-            "paper" => Ok(Self::paper()),
-            other => Err(EngineError::invalid("profile", other, Self::PROFILES)),
-        }
-    }
-
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
         if self.chunk_size == 0 {
@@ -254,17 +242,20 @@ impl ActConfig {
 }
 
 impl RegistryConfig for ActConfig {
-    fn named_profile(name: &str) -> Result<Self> {
-        ActConfig::profile(name)
-    }
-    fn set_seed(&mut self, seed: u64) {
-        self.seed = seed;
+    type Inference = ActInference;
+    const PROFILES: &'static [(&'static str, fn() -> Self)] =
+        &[("quick", Self::quick), ("paper", Self::paper)];
+    fn seed_mut(&mut self) -> &mut u64 {
+        &mut self.seed
     }
     fn check(&self) -> Result<()> {
         ActConfig::validate(self)
     }
     fn batch_size(&self) -> usize {
         self.batch_size
+    }
+    fn inference(&self) -> &ActInference {
+        &self.inference
     }
 }
 
@@ -295,7 +286,7 @@ mod tests {
             (100, 32, 10.0)
         );
         assert_eq!(p.inference.ensemble_m, 0.01);
-        assert!(ActConfig::profile("paper_robomimic").is_err());
+        assert!(ActConfig::named_profile("paper_robomimic").is_err());
         let mut c = ActConfig::quick();
         c.inference.n_action_steps = 11;
         let err = c.validate().unwrap_err().to_string();

@@ -5,7 +5,6 @@
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -15,7 +14,7 @@ use segbench_core::ObsLayout;
 use crate::act::config::{ActConfig, ActInference};
 use crate::act::net::{kl_divergence, ActNet, ActTokens};
 use crate::act::policy::ActPolicy;
-use crate::api::{RegisteredModel, TrainRequest};
+use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
 use crate::codec::{encode_all, ENC_DIM};
 use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
@@ -23,9 +22,10 @@ use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::optim::Optimizer;
 use crate::common::params::ParamStore;
 use crate::common::random::randn;
+use crate::common::train_loop::{check_finite_loss, LossWindow, ShuffledOrder};
 use crate::cond_model::{fit_normalizer, TrainProgress};
 use crate::nets::layers::Ctx;
-use crate::samples::{action_window, check_episodes, TrainEpisode};
+use crate::samples::{action_window, check_episodes};
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
 pub const POLICY_NAME: &str = "act";
@@ -127,34 +127,21 @@ impl ActModel {
         self.meta.act_norm.unnormalize_slice(&mut out)?;
         Ok(out)
     }
-
-    /// Saves weights and sidecar atomically.
-    pub fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.params, &self.meta)
-    }
-
-    /// Loads an ACT checkpoint; a checkpoint of another policy is an error naming it.
-    pub fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: ActMeta = load_sidecar(weights, POLICY_NAME)?;
-        meta.config.validate()?;
-        meta.obs_norm.validate()?;
-        meta.act_norm.validate()?;
-        let model = Self::build(meta, device)?;
-        load_checkpoint(weights, &model.params)?;
-        Ok(model)
-    }
 }
 
 /// Trains ACT on `episodes`.
 pub fn train_act(
-    episodes: &[TrainEpisode],
+    data: &TrainData,
     cfg: &ActConfig,
-    task: &str,
-    obs_layout: &ObsLayout,
-    dataset_hash: &str,
-    device: &Device,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<ActModel> {
+    let TrainData {
+        episodes,
+        task,
+        obs_layout,
+        dataset_hash,
+        device,
+    } = *data;
     cfg.validate()?;
     let k = cfg.chunk_size;
     let mut obs_rows = Vec::new();
@@ -201,30 +188,17 @@ pub fn train_act(
     rng.set_stream(TRAIN_STREAM);
     let mut data_rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     data_rng.set_stream(DATA_STREAM);
-    let mut order: Vec<usize> = (0..n).collect();
-    let mut cursor = order.len();
+    let mut order = ShuffledOrder::new(n);
     let bs = cfg.batch_size.min(n).max(1);
     let tdim = k * ENC_DIM;
     let latent = cfg.net.latent_dim;
-    let report_every = (cfg.train_steps / 50).max(1);
-    let (mut acc, mut acc_l1, mut acc_kl, mut acc_n) = (0f64, 0f64, 0f64, 0u64);
+    let mut window = LossWindow::<3>::new(cfg.train_steps);
     for step in 0..cfg.train_steps {
-        let (mut ob, mut pb, mut tb) = (
-            Vec::with_capacity(bs * obs_dim),
-            Vec::with_capacity(bs * pdim),
-            Vec::with_capacity(bs * tdim),
+        let [ob, pb, tb] = order.gather(
+            &mut data_rng,
+            bs,
+            [(&obs_rows, obs_dim), (&proprio, pdim), (&target, tdim)],
         );
-        for _ in 0..bs {
-            if cursor >= order.len() {
-                order.shuffle(&mut data_rng);
-                cursor = 0;
-            }
-            let i = order[cursor];
-            cursor += 1;
-            ob.extend_from_slice(&obs_rows[i * obs_dim..(i + 1) * obs_dim]);
-            pb.extend_from_slice(&proprio[i * pdim..(i + 1) * pdim]);
-            tb.extend_from_slice(&target[i * tdim..(i + 1) * tdim]);
-        }
         let obs_t = Tensor::from_vec(ob, (bs, obs_dim), device)?;
         let prop_t = Tensor::from_vec(pb, (bs, pdim), device)?;
         let act_t = Tensor::from_vec(tb, (bs, k, ENC_DIM), device)?;
@@ -238,30 +212,11 @@ pub fn train_act(
         let kl = kl_divergence(&mu, &logvar)?;
         let loss = (&l1 + (&kl * cfg.kl_weight)?)?;
         let lv = loss.to_scalar::<f32>()?;
-        if !lv.is_finite() {
-            return Err(EngineError::invalid(
-                format!("ACT training loss at step {step}"),
-                lv,
-                "a finite number (lower optim.lr or set optim.max_grad_norm)",
-            ));
-        }
+        check_finite_loss("ACT training loss", step, lv)?;
         optim.backward_step(&loss)?;
-        acc += f64::from(lv);
-        acc_l1 += f64::from(l1.to_scalar::<f32>()?);
-        acc_kl += f64::from(kl.to_scalar::<f32>()?);
-        acc_n += 1;
-        if (step + 1) % report_every == 0 || step + 1 == cfg.train_steps {
-            let m = acc_n as f64;
-            meta.final_loss = (acc / m) as f32;
-            meta.final_l1 = (acc_l1 / m) as f32;
-            meta.final_kl = (acc_kl / m) as f32;
-            progress(TrainProgress {
-                step: step + 1,
-                total: cfg.train_steps,
-                loss: lv,
-                mean_loss: meta.final_loss,
-            });
-            (acc, acc_l1, acc_kl, acc_n) = (0.0, 0.0, 0.0, 0);
+        let terms = [lv, l1.to_scalar::<f32>()?, kl.to_scalar::<f32>()?];
+        if let Some([loss, l1, kl]) = window.push(step, terms, progress) {
+            (meta.final_loss, meta.final_l1, meta.final_kl) = (loss, l1, kl);
         }
     }
     Ok(ActModel { meta, ..model })
@@ -269,54 +224,50 @@ pub fn train_act(
 
 impl RegisteredModel for ActModel {
     type Config = ActConfig;
-    type Inference = ActInference;
     type Runtime = ActPolicy;
 
     fn train(
-        req: &TrainRequest,
+        data: &TrainData,
         cfg: &ActConfig,
         progress: &mut dyn FnMut(TrainProgress),
-    ) -> Result<(Self, Vec<(usize, f32)>)> {
-        let model = train_act(
-            req.episodes,
-            cfg,
-            req.task,
-            req.obs_layout,
-            req.dataset_hash,
-            req.device,
-            progress,
-        )?;
-        Ok((model, Vec::new()))
+    ) -> Result<Trained<Self>> {
+        train_act(data, cfg, progress).map(Trained::from)
     }
+
     fn save(&self, weights: &Path) -> Result<()> {
-        ActModel::save(self, weights)
+        save_checkpoint(weights, &self.params, &self.meta)
     }
+
     fn load(weights: &Path, device: &Device) -> Result<Self> {
-        ActModel::load(weights, device)
+        let meta: ActMeta = load_sidecar(weights, POLICY_NAME)?;
+        meta.config.validate()?;
+        meta.obs_norm.validate()?;
+        meta.act_norm.validate()?;
+        let model = Self::build(meta, device)?;
+        load_checkpoint(weights, &model.params)?;
+        Ok(model)
     }
-    fn summary(&self) -> serde_json::Value {
-        serde_json::json!({
-            "policy": POLICY_NAME,
-            "train_samples": self.meta.train_samples,
-            "train_steps": self.meta.config.train_steps,
-            "final_loss": self.meta.final_loss,
-            "final_l1": self.meta.final_l1,
-            "final_kl": self.meta.final_kl,
-            "params": self.params.num_elements(),
-        })
+
+    fn card(&self) -> ModelCard {
+        ModelCard {
+            train_samples: self.meta.train_samples,
+            params: self.params.num_elements(),
+            summary: serde_json::json!({
+                "policy": POLICY_NAME,
+                "train_samples": self.meta.train_samples,
+                "train_steps": self.meta.config.train_steps,
+                "final_loss": self.meta.final_loss,
+                "final_l1": self.meta.final_l1,
+                "final_kl": self.meta.final_kl,
+                "params": self.params.num_elements(),
+            }),
+        }
     }
-    fn train_samples(&self) -> usize {
-        self.meta.train_samples
+
+    fn config(&self) -> &ActConfig {
+        &self.meta.config
     }
-    fn param_count(&self) -> usize {
-        self.params.num_elements()
-    }
-    fn stored_inference(&self) -> &ActInference {
-        &self.meta.config.inference
-    }
-    fn config_inference(cfg: &ActConfig) -> &ActInference {
-        &cfg.inference
-    }
+
     fn into_runtime(self, inference: ActInference) -> Result<ActPolicy> {
         ActPolicy::new(self, inference)
     }
@@ -343,12 +294,14 @@ mod tests {
     fn train(c: &ActConfig) -> ActModel {
         let eps = testutil::episodes();
         train_act(
-            &eps,
+            &TrainData {
+                episodes: &eps,
+                task: "t",
+                obs_layout: &testutil::layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             c,
-            "t",
-            &testutil::layout(),
-            "h",
-            &Device::Cpu,
             &mut |_| {},
         )
         .unwrap()
@@ -381,24 +334,28 @@ mod tests {
         };
         let eps = testutil::episodes();
         let m = train_act(
-            &eps,
+            &TrainData {
+                episodes: &eps,
+                task: "t",
+                obs_layout: &testutil::layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             &c,
-            "t",
-            &testutil::layout(),
-            "h",
-            &Device::Cpu,
             &mut |p| losses.push(p.mean_loss),
         )
         .unwrap();
         assert!(m.meta.final_l1 < 0.5 * losses[0], "{losses:?}");
         assert!(m.meta.final_kl.is_finite() && m.meta.final_kl >= 0.0);
         let err = train_act(
-            &[],
+            &TrainData {
+                episodes: &[],
+                task: "t",
+                obs_layout: &testutil::layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             &c,
-            "t",
-            &testutil::layout(),
-            "h",
-            &Device::Cpu,
             &mut |_| {},
         );
         assert!(err.is_err());

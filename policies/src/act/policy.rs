@@ -11,7 +11,7 @@
 
 use std::time::Instant;
 
-use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
+use segbench_core::{Action, ObsHistory, Telemetry};
 
 use crate::act::config::ActInference;
 use crate::act::{ActModel, POLICY_NAME};
@@ -19,7 +19,7 @@ use crate::codec::ENC_DIM;
 use crate::common::chunk_exec::ChunkExecutor;
 use crate::common::ensemble::EnsembleWeights;
 use crate::common::error::{EngineError, Result};
-use crate::common::slots::{SlotState, Slots};
+use crate::common::slots::{slot_policy, SlotState, Slots};
 
 #[derive(Debug)]
 struct Slot {
@@ -131,43 +131,18 @@ impl ActPolicy {
     }
 }
 
-impl Policy for ActPolicy {
-    fn name(&self) -> &str {
-        POLICY_NAME
-    }
-
-    fn n_obs_steps(&self) -> usize {
-        1
-    }
-
-    fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset(n_envs, seed);
-        Ok(())
-    }
-
-    fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset_slot(slot, seed)
-    }
-
-    fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        self.slots.check_batch(POLICY_NAME, obs.len())?;
-        self.step_batch(obs)
-            .map_err(|e| e.into_policy_error(POLICY_NAME))
-    }
-
-    fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.telemetry()
-    }
-}
+slot_policy!(ActPolicy, POLICY_NAME, |_p| 1);
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::act::{train_act, ActConfig};
+    use crate::api::TrainData;
     use crate::codec::{decode, decode_all};
     use crate::samples::testutil;
     use candle_core::Device;
     use segbench_core::Observation;
+    use segbench_core::Policy;
 
     fn model() -> (ActModel, ActConfig) {
         let mut cfg = ActConfig::quick();
@@ -178,12 +153,14 @@ mod tests {
         cfg.net.ff_dim = 64;
         let eps = testutil::episodes();
         let m = train_act(
-            &eps,
+            &TrainData {
+                episodes: &eps,
+                task: "t",
+                obs_layout: &testutil::layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             &cfg,
-            "t",
-            &testutil::layout(),
-            "h",
-            &Device::Cpu,
             &mut |_| {},
         )
         .unwrap();

@@ -87,9 +87,6 @@ impl Default for BcConfig {
 }
 
 impl BcConfig {
-    /// Accepted profile names.
-    pub const PROFILES: &'static str = "quick, paper";
-
     /// The paper-scale profile (robomimic BC low-dim sizes).
     pub fn paper() -> Self {
         Self::default()
@@ -106,15 +103,6 @@ impl BcConfig {
             batch_size: 64,
             train_steps: 1500,
             ..Self::default()
-        }
-    }
-
-    /// A named profile.
-    pub fn profile(name: &str) -> Result<Self> {
-        match name {
-            "quick" => Ok(Self::quick()),
-            "paper" => Ok(Self::paper()),
-            other => Err(EngineError::invalid("profile", other, Self::PROFILES)),
         }
     }
 
@@ -145,17 +133,20 @@ impl BcConfig {
 }
 
 impl RegistryConfig for BcConfig {
-    fn named_profile(name: &str) -> Result<Self> {
-        BcConfig::profile(name)
-    }
-    fn set_seed(&mut self, seed: u64) {
-        self.seed = seed;
+    type Inference = BcInference;
+    const PROFILES: &'static [(&'static str, fn() -> Self)] =
+        &[("quick", Self::quick), ("paper", Self::paper)];
+    fn seed_mut(&mut self) -> &mut u64 {
+        &mut self.seed
     }
     fn check(&self) -> Result<()> {
         BcConfig::validate(self)
     }
     fn batch_size(&self) -> usize {
         self.batch_size
+    }
+    fn inference(&self) -> &BcInference {
+        &self.inference
     }
 }
 
@@ -169,7 +160,7 @@ mod tests {
     fn profiles_validate_and_bad_values_are_named() {
         BcConfig::quick().validate().unwrap();
         BcConfig::paper().validate().unwrap();
-        assert!(BcConfig::profile("huge")
+        assert!(BcConfig::named_profile("huge")
             .unwrap_err()
             .to_string()
             .contains("quick"));

@@ -5,14 +5,13 @@
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use segbench_core::ObsLayout;
 
-use crate::api::{RegisteredModel, TrainProgress, TrainRequest};
+use crate::api::{ModelCard, RegisteredModel, TrainData, TrainProgress, Trained};
 use crate::bc::config::{BcConfig, BcInference};
 use crate::bc::policy::BcPolicy;
 use crate::codec::{encode_all, ENC_DIM};
@@ -21,8 +20,9 @@ use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::{fit_normalizer, MinMaxNormalizer};
 use crate::common::optim::Optimizer;
 use crate::common::params::ParamStore;
+use crate::common::train_loop::{check_finite_loss, LossWindow, ShuffledOrder};
 use crate::nets::layers::{mish, Linear};
-use crate::samples::{action_window, check_episodes, obs_history, TrainEpisode};
+use crate::samples::{action_window, check_episodes, obs_history};
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
 pub const POLICY_NAME: &str = "bc";
@@ -120,46 +120,22 @@ impl BcModel {
         self.meta.act_norm.unnormalize_slice(&mut y)?;
         Ok(y)
     }
-
-    /// Saves weights and sidecar atomically.
-    pub fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.params, &self.meta)
-    }
-
-    /// Loads a BC checkpoint; a checkpoint of another policy is an error naming it.
-    pub fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: BcMeta = load_sidecar(weights, POLICY_NAME)?;
-        meta.config.validate()?;
-        meta.obs_norm.validate()?;
-        meta.act_norm.validate()?;
-        if meta.obs_norm.dim() != meta.obs_dim || meta.act_norm.dim() != ENC_DIM {
-            return Err(EngineError::Checkpoint {
-                path: weights.to_path_buf(),
-                message: format!(
-                    "normalizer widths {} / {} do not match obs_dim {} / {ENC_DIM}",
-                    meta.obs_norm.dim(),
-                    meta.act_norm.dim(),
-                    meta.obs_dim
-                ),
-            });
-        }
-        let model = Self::build(meta, device)?;
-        load_checkpoint(weights, &model.params)?;
-        Ok(model)
-    }
 }
 
 /// Trains BC on `episodes`: one sample per frame `t`, input `o_{t-h+1..=t}` (padded with
 /// `o_0`), target `a_t .. a_{t+k-1}` (padded with the last action).
 pub fn train_bc(
-    episodes: &[TrainEpisode],
+    data: &TrainData,
     cfg: &BcConfig,
-    task: &str,
-    obs_layout: &ObsLayout,
-    dataset_hash: &str,
-    device: &Device,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<BcModel> {
+    let TrainData {
+        episodes,
+        task,
+        obs_layout,
+        dataset_hash,
+        device,
+    } = *data;
     cfg.validate()?;
     let (h, k) = (cfg.n_obs_steps, cfg.chunk_size);
     let obs_dim = check_episodes(episodes)
@@ -195,46 +171,19 @@ pub fn train_bc(
     let mut optim = Optimizer::new(&cfg.optim, &model.params, cfg.train_steps)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     rng.set_stream(DATA_STREAM);
-    let mut order: Vec<usize> = (0..n).collect();
-    let mut cursor = order.len();
+    let mut order = ShuffledOrder::new(n);
     let bs = cfg.batch_size.min(n);
-    let report_every = (cfg.train_steps / 50).max(1);
-    let (mut acc, mut acc_n) = (0f64, 0u64);
+    let mut window = LossWindow::<1>::new(cfg.train_steps);
     for step in 0..cfg.train_steps {
-        let (mut xb, mut yb) = (Vec::with_capacity(bs * cdim), Vec::with_capacity(bs * tdim));
-        for _ in 0..bs {
-            if cursor >= order.len() {
-                order.shuffle(&mut rng);
-                cursor = 0;
-            }
-            let i = order[cursor];
-            cursor += 1;
-            xb.extend_from_slice(&cond[i * cdim..(i + 1) * cdim]);
-            yb.extend_from_slice(&target[i * tdim..(i + 1) * tdim]);
-        }
+        let [xb, yb] = order.gather(&mut rng, bs, [(&cond, cdim), (&target, tdim)]);
         let x = Tensor::from_vec(xb, (bs, cdim), device)?;
         let y = Tensor::from_vec(yb, (bs, tdim), device)?;
         let loss = (model.forward(&x)? - y)?.sqr()?.mean_all()?;
         let lv = loss.to_scalar::<f32>()?;
-        if !lv.is_finite() {
-            return Err(EngineError::invalid(
-                format!("BC training loss at step {step}"),
-                lv,
-                "a finite number (lower optim.lr or set optim.max_grad_norm)",
-            ));
-        }
+        check_finite_loss("BC training loss", step, lv)?;
         optim.backward_step(&loss)?;
-        acc += f64::from(lv);
-        acc_n += 1;
-        if (step + 1) % report_every == 0 || step + 1 == cfg.train_steps {
-            meta.final_loss = (acc / acc_n as f64) as f32;
-            progress(TrainProgress {
-                step: step + 1,
-                total: cfg.train_steps,
-                loss: lv,
-                mean_loss: meta.final_loss,
-            });
-            (acc, acc_n) = (0.0, 0);
+        if let Some([mean]) = window.push(step, [lv], progress) {
+            meta.final_loss = mean;
         }
     }
     Ok(BcModel { meta, ..model })
@@ -242,52 +191,59 @@ pub fn train_bc(
 
 impl RegisteredModel for BcModel {
     type Config = BcConfig;
-    type Inference = BcInference;
     type Runtime = BcPolicy;
 
     fn train(
-        req: &TrainRequest,
+        data: &TrainData,
         cfg: &BcConfig,
         progress: &mut dyn FnMut(TrainProgress),
-    ) -> Result<(Self, Vec<(usize, f32)>)> {
-        let model = train_bc(
-            req.episodes,
-            cfg,
-            req.task,
-            req.obs_layout,
-            req.dataset_hash,
-            req.device,
-            progress,
-        )?;
-        Ok((model, Vec::new()))
+    ) -> Result<Trained<Self>> {
+        train_bc(data, cfg, progress).map(Trained::from)
     }
+
     fn save(&self, weights: &Path) -> Result<()> {
-        BcModel::save(self, weights)
+        save_checkpoint(weights, &self.params, &self.meta)
     }
+
     fn load(weights: &Path, device: &Device) -> Result<Self> {
-        BcModel::load(weights, device)
+        let meta: BcMeta = load_sidecar(weights, POLICY_NAME)?;
+        meta.config.validate()?;
+        meta.obs_norm.validate()?;
+        meta.act_norm.validate()?;
+        if meta.obs_norm.dim() != meta.obs_dim || meta.act_norm.dim() != ENC_DIM {
+            return Err(EngineError::Checkpoint {
+                path: weights.to_path_buf(),
+                message: format!(
+                    "normalizer widths {} / {} do not match obs_dim {} / {ENC_DIM}",
+                    meta.obs_norm.dim(),
+                    meta.act_norm.dim(),
+                    meta.obs_dim
+                ),
+            });
+        }
+        let model = Self::build(meta, device)?;
+        load_checkpoint(weights, &model.params)?;
+        Ok(model)
     }
-    fn summary(&self) -> serde_json::Value {
-        serde_json::json!({
-            "policy": POLICY_NAME,
-            "train_samples": self.meta.train_samples,
-            "train_steps": self.meta.config.train_steps,
-            "final_loss": self.meta.final_loss,
-            "params": self.params.num_elements(),
-        })
+
+    fn card(&self) -> ModelCard {
+        ModelCard {
+            train_samples: self.meta.train_samples,
+            params: self.params.num_elements(),
+            summary: serde_json::json!({
+                "policy": POLICY_NAME,
+                "train_samples": self.meta.train_samples,
+                "train_steps": self.meta.config.train_steps,
+                "final_loss": self.meta.final_loss,
+                "params": self.params.num_elements(),
+            }),
+        }
     }
-    fn train_samples(&self) -> usize {
-        self.meta.train_samples
+
+    fn config(&self) -> &BcConfig {
+        &self.meta.config
     }
-    fn param_count(&self) -> usize {
-        self.params.num_elements()
-    }
-    fn stored_inference(&self) -> &BcInference {
-        &self.meta.config.inference
-    }
-    fn config_inference(cfg: &BcConfig) -> &BcInference {
-        &cfg.inference
-    }
+
     fn into_runtime(self, inference: BcInference) -> Result<BcPolicy> {
         BcPolicy::new(self, inference)
     }
@@ -313,12 +269,14 @@ mod tests {
     fn train(c: &BcConfig, losses: &mut Vec<f32>) -> BcModel {
         let eps = testutil::episodes();
         train_bc(
-            &eps,
+            &TrainData {
+                episodes: &eps,
+                task: "t",
+                obs_layout: &testutil::layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             c,
-            "t",
-            &testutil::layout(),
-            "h",
-            &Device::Cpu,
             &mut |p| losses.push(p.mean_loss),
         )
         .unwrap()
@@ -344,12 +302,14 @@ mod tests {
         let m = train(&cfg(300, 0), &mut losses);
         assert!(m.meta.final_loss < 0.2 * losses[0], "{losses:?}");
         let err = train_bc(
-            &[],
+            &TrainData {
+                episodes: &[],
+                task: "t",
+                obs_layout: &testutil::layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             &cfg(5, 0),
-            "t",
-            &testutil::layout(),
-            "h",
-            &Device::Cpu,
             &mut |_| {},
         )
         .unwrap_err()

@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
+use segbench_core::{Action, ObsHistory, Telemetry};
 
 use crate::bc::config::BcInference;
 use crate::bc::model::{BcModel, POLICY_NAME};
@@ -13,7 +13,7 @@ use crate::codec::ENC_DIM;
 use crate::common::chunk_exec::{history_rows, ChunkExecutor};
 use crate::common::ensemble::EnsembleWeights;
 use crate::common::error::Result;
-use crate::common::slots::{SlotState, Slots};
+use crate::common::slots::{slot_policy, SlotState, Slots};
 
 #[derive(Debug, Default)]
 struct Slot {
@@ -93,31 +93,4 @@ impl BcPolicy {
     }
 }
 
-impl Policy for BcPolicy {
-    fn name(&self) -> &str {
-        POLICY_NAME
-    }
-
-    fn n_obs_steps(&self) -> usize {
-        self.model.meta.config.n_obs_steps
-    }
-
-    fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset(n_envs, seed);
-        Ok(())
-    }
-
-    fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset_slot(slot, seed)
-    }
-
-    fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        self.slots.check_batch(POLICY_NAME, obs.len())?;
-        self.step_batch(obs)
-            .map_err(|e| e.into_policy_error(POLICY_NAME))
-    }
-
-    fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.telemetry()
-    }
-}
+slot_policy!(BcPolicy, POLICY_NAME, |p| p.model.meta.config.n_obs_steps);

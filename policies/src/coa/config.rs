@@ -248,18 +248,6 @@ impl CoaConfig {
         c
     }
 
-    /// Profile names, for error messages.
-    pub const PROFILES: &'static str = "quick, paper";
-
-    /// A named profile.
-    pub fn profile(name: &str) -> Result<Self> {
-        match name {
-            "quick" => Ok(Self::quick()),
-            "paper" => Ok(Self::paper()),
-            other => Err(EngineError::invalid("profile", other, Self::PROFILES)),
-        }
-    }
-
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
         self.keypose
@@ -292,17 +280,20 @@ impl CoaConfig {
 }
 
 impl RegistryConfig for CoaConfig {
-    fn named_profile(name: &str) -> Result<Self> {
-        CoaConfig::profile(name)
-    }
-    fn set_seed(&mut self, seed: u64) {
-        self.seed = seed;
+    type Inference = CoaInference;
+    const PROFILES: &'static [(&'static str, fn() -> Self)] =
+        &[("quick", Self::quick), ("paper", Self::paper)];
+    fn seed_mut(&mut self) -> &mut u64 {
+        &mut self.seed
     }
     fn check(&self) -> Result<()> {
         CoaConfig::validate(self)
     }
     fn batch_size(&self) -> usize {
         self.batch_size
+    }
+    fn inference(&self) -> &CoaInference {
+        &self.inference
     }
 }
 
@@ -326,7 +317,7 @@ mod tests {
         );
         assert_eq!((p.batch_size, p.train_steps), (128, 20_000));
         assert_eq!(p.optim.max_grad_norm, Some(1.0));
-        assert!(CoaConfig::profile("huge").is_err());
+        assert!(CoaConfig::named_profile("huge").is_err());
         let mut c = CoaConfig::quick();
         c.net.hidden_dim = 63;
         assert!(c.validate().unwrap_err().to_string().contains("hidden_dim"));

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::ObsLayout;
 
-use crate::api::{RegisteredModel, TrainRequest};
+use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
 use crate::coa::config::{CoaConfig, CoaInference};
 use crate::coa::net::{CoaNet, CoaTokens};
 use crate::coa::policy::CoaPolicy;
@@ -28,10 +28,11 @@ use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::optim::Optimizer;
 use crate::common::params::ParamStore;
+use crate::common::train_loop::{check_finite_loss, LossWindow};
 use crate::cond_model::{fit_normalizer, TrainProgress};
 use crate::nets::layers::Ctx;
 use crate::nets::tokens::field_tokens;
-use crate::samples::{check_episodes, TrainEpisode};
+use crate::samples::check_episodes;
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
 pub const POLICY_NAME: &str = "coa";
@@ -247,22 +248,6 @@ impl CoaModel {
         let a = self.net.to_action(&x.narrow(2, 0, 1)?.squeeze(2)?)?;
         Ok(a.flatten_all()?.to_vec1::<f32>()?)
     }
-
-    /// Saves weights and sidecar atomically.
-    pub fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.params, &self.meta)
-    }
-
-    /// Loads a CoA checkpoint; a checkpoint of another policy is an error naming it.
-    pub fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: CoaMeta = load_sidecar(weights, POLICY_NAME)?;
-        meta.config.validate()?;
-        meta.obs_norm.validate()?;
-        meta.act_norm.validate()?;
-        let model = Self::build(meta, device)?;
-        load_checkpoint(weights, &model.params)?;
-        Ok(model)
-    }
 }
 
 /// Normalised training data: per-frame observations, encoded actions and proprio states of
@@ -277,14 +262,17 @@ struct ChainData {
 
 /// Trains CoA on `episodes`.
 pub fn train_coa(
-    episodes: &[TrainEpisode],
+    data: &TrainData,
     cfg: &CoaConfig,
-    task: &str,
-    obs_layout: &ObsLayout,
-    dataset_hash: &str,
-    device: &Device,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<CoaModel> {
+    let TrainData {
+        episodes,
+        task,
+        obs_layout,
+        dataset_hash,
+        device,
+    } = *data;
     cfg.validate()?;
     let obs_dim = check_episodes(episodes)
         .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for CoA"))?
@@ -351,8 +339,7 @@ pub fn train_coa(
     let bs = cfg.batch_size;
     let heads = cfg.net.mtp_heads;
     let n = chain_len;
-    let report_every = (cfg.train_steps / 50).max(1);
-    let (mut acc, mut acc_a, mut acc_z, mut acc_n) = (0f64, 0f64, 0f64, 0u64);
+    let mut window = LossWindow::<3>::new(cfg.train_steps);
     for step in 0..cfg.train_steps {
         let (mut ob, mut pb, mut sb, mut tb, mut mb) = (
             Vec::with_capacity(bs * obs_dim),
@@ -393,30 +380,11 @@ pub fn train_coa(
             ((x - e_tgt)?.abs()?.broadcast_mul(&mask_t)?.sum_all()? / f64::from(valid * d as f32))?;
         let loss = (&l_act + (&l_lat * cfg.latent_weight)?)?;
         let lv = loss.to_scalar::<f32>()?;
-        if !lv.is_finite() {
-            return Err(EngineError::invalid(
-                format!("CoA training loss at step {step}"),
-                lv,
-                "a finite number (lower optim.lr)",
-            ));
-        }
+        check_finite_loss("CoA training loss", step, lv)?;
         optim.backward_step(&loss)?;
-        acc += f64::from(lv);
-        acc_a += f64::from(l_act.to_scalar::<f32>()?);
-        acc_z += f64::from(l_lat.to_scalar::<f32>()?);
-        acc_n += 1;
-        if (step + 1) % report_every == 0 || step + 1 == cfg.train_steps {
-            let m = acc_n as f64;
-            meta.final_loss = (acc / m) as f32;
-            meta.final_action_l1 = (acc_a / m) as f32;
-            meta.final_latent_l1 = (acc_z / m) as f32;
-            progress(TrainProgress {
-                step: step + 1,
-                total: cfg.train_steps,
-                loss: lv,
-                mean_loss: meta.final_loss,
-            });
-            (acc, acc_a, acc_z, acc_n) = (0.0, 0.0, 0.0, 0);
+        let terms = [lv, l_act.to_scalar::<f32>()?, l_lat.to_scalar::<f32>()?];
+        if let Some([loss, a, z]) = window.push(step, terms, progress) {
+            (meta.final_loss, meta.final_action_l1, meta.final_latent_l1) = (loss, a, z);
         }
     }
     Ok(CoaModel { meta, ..model })
@@ -424,55 +392,51 @@ pub fn train_coa(
 
 impl RegisteredModel for CoaModel {
     type Config = CoaConfig;
-    type Inference = CoaInference;
     type Runtime = CoaPolicy;
 
     fn train(
-        req: &TrainRequest,
+        data: &TrainData,
         cfg: &CoaConfig,
         progress: &mut dyn FnMut(TrainProgress),
-    ) -> Result<(Self, Vec<(usize, f32)>)> {
-        let model = train_coa(
-            req.episodes,
-            cfg,
-            req.task,
-            req.obs_layout,
-            req.dataset_hash,
-            req.device,
-            progress,
-        )?;
-        Ok((model, Vec::new()))
+    ) -> Result<Trained<Self>> {
+        train_coa(data, cfg, progress).map(Trained::from)
     }
+
     fn save(&self, weights: &Path) -> Result<()> {
-        CoaModel::save(self, weights)
+        save_checkpoint(weights, &self.params, &self.meta)
     }
+
     fn load(weights: &Path, device: &Device) -> Result<Self> {
-        CoaModel::load(weights, device)
+        let meta: CoaMeta = load_sidecar(weights, POLICY_NAME)?;
+        meta.config.validate()?;
+        meta.obs_norm.validate()?;
+        meta.act_norm.validate()?;
+        let model = Self::build(meta, device)?;
+        load_checkpoint(weights, &model.params)?;
+        Ok(model)
     }
-    fn summary(&self) -> serde_json::Value {
-        serde_json::json!({
-            "policy": POLICY_NAME,
-            "segments": self.meta.train_samples,
-            "chain_len": self.meta.tokens.chain_len,
-            "train_steps": self.meta.config.train_steps,
-            "final_loss": self.meta.final_loss,
-            "final_action_l1": self.meta.final_action_l1,
-            "final_latent_l1": self.meta.final_latent_l1,
-            "params": self.params.num_elements(),
-        })
+
+    fn card(&self) -> ModelCard {
+        ModelCard {
+            train_samples: self.meta.train_samples,
+            params: self.params.num_elements(),
+            summary: serde_json::json!({
+                "policy": POLICY_NAME,
+                "segments": self.meta.train_samples,
+                "chain_len": self.meta.tokens.chain_len,
+                "train_steps": self.meta.config.train_steps,
+                "final_loss": self.meta.final_loss,
+                "final_action_l1": self.meta.final_action_l1,
+                "final_latent_l1": self.meta.final_latent_l1,
+                "params": self.params.num_elements(),
+            }),
+        }
     }
-    fn train_samples(&self) -> usize {
-        self.meta.train_samples
+
+    fn config(&self) -> &CoaConfig {
+        &self.meta.config
     }
-    fn param_count(&self) -> usize {
-        self.params.num_elements()
-    }
-    fn stored_inference(&self) -> &CoaInference {
-        &self.meta.config.inference
-    }
-    fn config_inference(cfg: &CoaConfig) -> &CoaInference {
-        &cfg.inference
-    }
+
     fn into_runtime(self, inference: CoaInference) -> Result<CoaPolicy> {
         CoaPolicy::new(self, inference)
     }

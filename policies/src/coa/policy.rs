@@ -12,14 +12,14 @@
 
 use std::time::Instant;
 
-use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
+use segbench_core::{Action, ObsHistory, Telemetry};
 
 use crate::coa::config::CoaInference;
 use crate::coa::ensemble::ReverseEnsemble;
 use crate::coa::model::{CoaModel, StopReason, POLICY_NAME};
 use crate::codec::{decode, ENC_DIM};
 use crate::common::error::{EngineError, Result};
-use crate::common::slots::{SlotState, Slots};
+use crate::common::slots::{slot_policy, SlotState, Slots};
 
 #[derive(Debug)]
 struct Slot {
@@ -141,31 +141,4 @@ impl CoaPolicy {
     }
 }
 
-impl Policy for CoaPolicy {
-    fn name(&self) -> &str {
-        POLICY_NAME
-    }
-
-    fn n_obs_steps(&self) -> usize {
-        1
-    }
-
-    fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset(n_envs, seed);
-        Ok(())
-    }
-
-    fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset_slot(slot, seed)
-    }
-
-    fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        self.slots.check_batch(POLICY_NAME, obs.len())?;
-        self.step_batch(obs)
-            .map_err(|e| e.into_policy_error(POLICY_NAME))
-    }
-
-    fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.telemetry()
-    }
-}
+slot_policy!(CoaPolicy, POLICY_NAME, |_p| 1);

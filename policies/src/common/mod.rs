@@ -3,7 +3,7 @@
 //! seeded random tensors, the min-max normalizer, EMA of weights, the optimizer with its
 //! learning-rate schedule and gradient clipping, checkpoint I/O (typed sidecar loading included),
 //! and the execution pieces batched policies share: per-environment slots, the temporal
-//! ensembler and the chunk executor.
+//! ensembler and the chunk executor; and the minibatch loop pieces every trainer shares.
 
 pub mod checkpoint;
 pub mod chunk_exec;
@@ -16,6 +16,7 @@ pub mod optim;
 pub mod params;
 pub mod random;
 pub mod slots;
+pub mod train_loop;
 
 pub use checkpoint::{
     load_checkpoint, load_sidecar, load_weights, read_checkpoint_meta, save_checkpoint,

@@ -80,3 +80,54 @@ impl<S> DerefMut for Slots<S> {
         &mut self.0
     }
 }
+
+/// Implements [`segbench_core::Policy`] for a batched policy type: `$ty` has a field
+/// `slots: Slots<_>` and a method `step_batch(&mut self, &[ObsHistory]) -> Result<Vec<Action>>`
+/// (this crate's [`Result`](crate::common::error::Result)); `$name` is its registry name
+/// and `|$p| $n_obs_steps` reads its observation history length from `$p: &$ty`. Every
+/// policy's `reset` / `reset_slot` / batch check / telemetry then goes through [`Slots`],
+/// and its errors are wrapped with the policy's name, the same way for all of them.
+macro_rules! slot_policy {
+    ($ty:ty, $name:expr, |$p:ident| $n_obs_steps:expr) => {
+        impl segbench_core::Policy for $ty {
+            fn name(&self) -> &str {
+                $name
+            }
+
+            fn n_obs_steps(&self) -> usize {
+                let $p = self;
+                $n_obs_steps
+            }
+
+            fn reset(
+                &mut self,
+                n_envs: usize,
+                seed: u64,
+            ) -> std::result::Result<(), segbench_core::PolicyError> {
+                self.slots.reset(n_envs, seed);
+                Ok(())
+            }
+
+            fn reset_slot(
+                &mut self,
+                slot: usize,
+                seed: u64,
+            ) -> std::result::Result<(), segbench_core::PolicyError> {
+                self.slots.reset_slot(slot, seed)
+            }
+
+            fn act(
+                &mut self,
+                obs: &[segbench_core::ObsHistory],
+            ) -> std::result::Result<Vec<segbench_core::Action>, segbench_core::PolicyError> {
+                self.slots.check_batch($name, obs.len())?;
+                self.step_batch(obs).map_err(|e| e.into_policy_error($name))
+            }
+
+            fn telemetry(&self) -> Vec<segbench_core::Telemetry> {
+                self.slots.telemetry()
+            }
+        }
+    };
+}
+pub(crate) use slot_policy;

@@ -20,6 +20,7 @@ use crate::common::error::{EngineError, Result};
 use crate::common::optim::{OptimConfig, Optimizer};
 use crate::common::params::{ParamBuilder, ParamStore};
 use crate::common::random::{randn, uniform_timesteps};
+use crate::common::train_loop::check_finite_loss;
 use crate::diffusion::schedule::{DiffusionConfig, NoiseSchedule};
 use crate::nets::{NetConfig, NetShape, NoiseModel, NoiseNet};
 
@@ -164,13 +165,7 @@ impl<N: NoiseModel> DiffusionTrainer<N> {
         let pred = self.net.forward_train(&xk, &ts, cond, &mut self.rng)?;
         let loss = (pred - &eps)?.sqr()?.mean_all()?;
         let loss_value = loss.to_scalar::<f32>()?;
-        if !loss_value.is_finite() {
-            return Err(EngineError::invalid(
-                format!("training loss at step {step}"),
-                loss_value,
-                "a finite number (lower the learning rate or enable max_grad_norm)",
-            ));
-        }
+        check_finite_loss("training loss", step, loss_value)?;
         let stats = self.optim.backward_step(&loss)?;
         let ema_decay = match &mut self.ema {
             Some((ema, _)) => Some(ema.update(&self.params)?),

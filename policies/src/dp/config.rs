@@ -214,27 +214,11 @@ impl DpConfig {
         c
     }
 
-    /// Profile names, for error messages.
-    pub const PROFILES: &'static str =
-        "quick, paper, paper_robomimic, quick_awe, paper_robomimic_awe";
-
     /// `base` as DP+AWE with the authors' RoboMimic budget (eps 0.005, DP selection).
     pub fn with_awe(base: Self) -> Self {
         DpConfig {
             awe: Some(AweConfig::default()),
             ..base
-        }
-    }
-
-    /// A named profile.
-    pub fn profile(name: &str) -> Result<Self> {
-        match name {
-            "quick" => Ok(Self::quick()),
-            "paper" => Ok(Self::paper()),
-            "paper_robomimic" => Ok(Self::paper_robomimic()),
-            "quick_awe" => Ok(Self::with_awe(Self::quick())),
-            "paper_robomimic_awe" => Ok(Self::with_awe(Self::paper_robomimic())),
-            other => Err(EngineError::invalid("profile", other, Self::PROFILES)),
         }
     }
 
@@ -285,17 +269,27 @@ impl DpConfig {
 }
 
 impl RegistryConfig for DpConfig {
-    fn named_profile(name: &str) -> Result<Self> {
-        DpConfig::profile(name)
-    }
-    fn set_seed(&mut self, seed: u64) {
-        self.train.seed = seed;
+    type Inference = DpInference;
+    const PROFILES: &'static [(&'static str, fn() -> Self)] = &[
+        ("quick", Self::quick),
+        ("paper", Self::paper),
+        ("paper_robomimic", Self::paper_robomimic),
+        ("quick_awe", || Self::with_awe(Self::quick())),
+        ("paper_robomimic_awe", || {
+            Self::with_awe(Self::paper_robomimic())
+        }),
+    ];
+    fn seed_mut(&mut self) -> &mut u64 {
+        &mut self.train.seed
     }
     fn check(&self) -> Result<()> {
         DpConfig::validate(self)
     }
     fn batch_size(&self) -> usize {
         self.batch_size
+    }
+    fn inference(&self) -> &DpInference {
+        &self.inference
     }
 }
 
@@ -319,7 +313,7 @@ mod tests {
     #[test]
     fn profiles_validate_and_match_the_paper() {
         for p in ["quick", "paper", "paper_robomimic"] {
-            DpConfig::profile(p).unwrap().validate().unwrap();
+            DpConfig::named_profile(p).unwrap().validate().unwrap();
         }
         let p = DpConfig::paper();
         assert_eq!((p.horizon, p.n_obs_steps, p.batch_size), (20, 1, 128));
@@ -332,7 +326,7 @@ mod tests {
         );
         assert_eq!(r.diffusion.num_train_timesteps, 100);
         assert_eq!(r.total_steps(640), 2000 * 10);
-        let err = DpConfig::profile("huge").unwrap_err().to_string();
+        let err = DpConfig::named_profile("huge").unwrap_err().to_string();
         assert!(err.contains("paper_robomimic"), "{err}");
     }
 

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use segbench_core::traj::{extract_waypoints_for_demo, relabel_to_waypoints, AweConfig};
 use segbench_core::ObsLayout;
 
-use crate::api::{RegisteredModel, TrainRequest};
+use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
 use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
@@ -57,14 +57,17 @@ pub struct DpModel {
 
 /// Trains DP on `episodes`.
 pub fn train_dp(
-    episodes: &[TrainEpisode],
+    data: &TrainData,
     cfg: &DpConfig,
-    task: &str,
-    obs_layout: &ObsLayout,
-    dataset_hash: &str,
-    device: &Device,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<DpModel> {
+    let TrainData {
+        episodes,
+        task,
+        obs_layout,
+        dataset_hash,
+        device,
+    } = *data;
     cfg.validate()?;
     let relabelled;
     let episodes = match &cfg.awe {
@@ -106,21 +109,7 @@ pub fn train_dp(
     Ok(DpModel { meta, model })
 }
 
-impl DpModel {
-    /// Saves weights and sidecar atomically at `weights` (`.safetensors`; sidecar `.json`).
-    pub fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.model.params, &self.meta)
-    }
-
-    /// Loads a DP checkpoint; a checkpoint of another policy is an error naming it.
-    pub fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: DpMeta = load_sidecar(weights, POLICY_NAME)?;
-        meta.config.validate()?;
-        let model = CondModel::build(meta.model.clone(), device)?;
-        load_checkpoint(weights, &model.params)?;
-        Ok(DpModel { meta, model })
-    }
-}
+impl DpModel {}
 
 /// DP+AWE's training targets: each demo's actions relabelled with the absolute action of the
 /// next AWE waypoint after each step (waypoints of the observed end-effector path, shifted
@@ -150,52 +139,46 @@ pub fn relabel_with_awe(
 
 impl RegisteredModel for DpModel {
     type Config = DpConfig;
-    type Inference = DpInference;
     type Runtime = DpPolicy;
 
     fn train(
-        req: &TrainRequest,
+        data: &TrainData,
         cfg: &DpConfig,
         progress: &mut dyn FnMut(TrainProgress),
-    ) -> Result<(Self, Vec<(usize, f32)>)> {
-        let model = train_dp(
-            req.episodes,
-            cfg,
-            req.task,
-            req.obs_layout,
-            req.dataset_hash,
-            req.device,
-            progress,
-        )?;
-        Ok((model, Vec::new()))
+    ) -> Result<Trained<Self>> {
+        train_dp(data, cfg, progress).map(Trained::from)
     }
+
     fn save(&self, weights: &Path) -> Result<()> {
-        DpModel::save(self, weights)
+        save_checkpoint(weights, &self.model.params, &self.meta)
     }
+
     fn load(weights: &Path, device: &Device) -> Result<Self> {
-        DpModel::load(weights, device)
+        let meta: DpMeta = load_sidecar(weights, POLICY_NAME)?;
+        meta.config.validate()?;
+        let model = CondModel::build(meta.model.clone(), device)?;
+        load_checkpoint(weights, &model.params)?;
+        Ok(DpModel { meta, model })
     }
-    fn summary(&self) -> serde_json::Value {
-        serde_json::json!({
-            "policy": POLICY_NAME,
-            "train_samples": self.meta.train_samples,
-            "train_steps": self.meta.train_steps,
-            "final_loss": self.meta.final_loss,
-            "params": self.model.params.num_elements(),
-        })
+
+    fn card(&self) -> ModelCard {
+        ModelCard {
+            train_samples: self.meta.train_samples,
+            params: self.model.params.num_elements(),
+            summary: serde_json::json!({
+                "policy": POLICY_NAME,
+                "train_samples": self.meta.train_samples,
+                "train_steps": self.meta.train_steps,
+                "final_loss": self.meta.final_loss,
+                "params": self.model.params.num_elements(),
+            }),
+        }
     }
-    fn train_samples(&self) -> usize {
-        self.meta.train_samples
+
+    fn config(&self) -> &DpConfig {
+        &self.meta.config
     }
-    fn param_count(&self) -> usize {
-        self.model.params.num_elements()
-    }
-    fn stored_inference(&self) -> &DpInference {
-        &self.meta.config.inference
-    }
-    fn config_inference(cfg: &DpConfig) -> &DpInference {
-        &cfg.inference
-    }
+
     fn into_runtime(self, inference: DpInference) -> Result<DpPolicy> {
         DpPolicy::new(self, inference)
     }

@@ -21,14 +21,14 @@ use candle_core::Tensor;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
+use segbench_core::{Action, ObsHistory, Telemetry};
 
 use crate::codec::ENC_DIM;
 use crate::common::chunk_exec::{history_rows, ChunkExecutor};
 use crate::common::ensemble::EnsembleWeights;
 use crate::common::error::Result;
 use crate::common::random::randn;
-use crate::common::slots::{SlotState, Slots};
+use crate::common::slots::{slot_policy, SlotState, Slots};
 use crate::dp::config::DpInference;
 use crate::dp::{DpModel, POLICY_NAME};
 
@@ -158,53 +158,30 @@ impl DpPolicy {
     }
 }
 
-impl Policy for DpPolicy {
-    fn name(&self) -> &str {
-        POLICY_NAME
-    }
-
-    fn n_obs_steps(&self) -> usize {
-        self.model.meta.config.n_obs_steps
-    }
-
-    fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset(n_envs, seed);
-        Ok(())
-    }
-
-    fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset_slot(slot, seed)
-    }
-
-    fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        self.slots.check_batch(POLICY_NAME, obs.len())?;
-        self.step_batch(obs)
-            .map_err(|e| e.into_policy_error(POLICY_NAME))
-    }
-
-    fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.telemetry()
-    }
-}
+slot_policy!(DpPolicy, POLICY_NAME, |p| p.model.meta.config.n_obs_steps);
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::api::TrainData;
     use crate::codec::{decode, decode_all};
     use crate::dp::{train_dp, DpConfig};
     use crate::samples::testutil;
     use candle_core::Device;
     use segbench_core::Observation;
+    use segbench_core::Policy;
 
     fn model(cfg: &DpConfig) -> DpModel {
         let eps = testutil::episodes();
         train_dp(
-            &eps,
+            &TrainData {
+                episodes: &eps,
+                task: "t",
+                obs_layout: &testutil::layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             cfg,
-            "t",
-            &testutil::layout(),
-            "h",
-            &Device::Cpu,
             &mut |_| {},
         )
         .unwrap()

@@ -343,15 +343,6 @@ impl SegDiffConfig {
         c
     }
 
-    /// A named profile: `quick` or `paper`.
-    pub fn profile(name: &str) -> Result<Self> {
-        match name {
-            "quick" => Ok(Self::quick()),
-            "paper" => Ok(Self::paper()),
-            other => Err(EngineError::invalid("profile", other, "quick, paper")),
-        }
-    }
-
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
         if self.n_obs_steps == 0 {
@@ -382,17 +373,20 @@ impl SegDiffConfig {
 }
 
 impl RegistryConfig for SegDiffConfig {
-    fn named_profile(name: &str) -> Result<Self> {
-        SegDiffConfig::profile(name)
-    }
-    fn set_seed(&mut self, seed: u64) {
-        self.train.seed = seed;
+    type Inference = SegDiffInference;
+    const PROFILES: &'static [(&'static str, fn() -> Self)] =
+        &[("quick", Self::quick), ("paper", Self::paper)];
+    fn seed_mut(&mut self) -> &mut u64 {
+        &mut self.train.seed
     }
     fn check(&self) -> Result<()> {
         SegDiffConfig::validate(self)
     }
     fn batch_size(&self) -> usize {
         self.batch_size
+    }
+    fn inference(&self) -> &SegDiffInference {
+        &self.inference
     }
 }
 

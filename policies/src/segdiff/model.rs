@@ -14,12 +14,12 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::ObsLayout;
 
-use crate::api::{RegisteredModel, TrainRequest};
+use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
 use crate::codec::ENC_DIM;
 use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
-use crate::samples::{SampleSet, TrainEpisode};
+use crate::samples::SampleSet;
 use crate::segdiff::config::{ReconStats, SegDiffConfig, SegDiffInference};
 use crate::segdiff::policy::SegDiffPolicy;
 use crate::segdiff::samples::build_segdiff_samples;
@@ -71,14 +71,17 @@ pub struct ReconValues {
 
 /// Trains SegDiff on `episodes`.
 pub fn train_segdiff(
-    episodes: &[TrainEpisode],
+    data: &TrainData,
     cfg: &SegDiffConfig,
-    task: &str,
-    obs_layout: &ObsLayout,
-    dataset_hash: &str,
-    device: &Device,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<(SegDiffModel, ReconValues)> {
+    let TrainData {
+        episodes,
+        task,
+        obs_layout,
+        dataset_hash,
+        device,
+    } = *data;
     cfg.validate()?;
     let samples = build_segdiff_samples(
         episodes,
@@ -174,69 +177,53 @@ pub fn reconstruction_rmse(
     Ok(out)
 }
 
-impl SegDiffModel {
-    /// Saves weights and sidecar atomically at `weights` (`.safetensors`; sidecar `.json`).
-    pub fn save(&self, weights: &Path) -> Result<()> {
+impl SegDiffModel {}
+
+impl RegisteredModel for SegDiffModel {
+    type Config = SegDiffConfig;
+    type Runtime = SegDiffPolicy;
+
+    fn train(
+        data: &TrainData,
+        cfg: &SegDiffConfig,
+        progress: &mut dyn FnMut(TrainProgress),
+    ) -> Result<Trained<Self>> {
+        let (model, recon) = train_segdiff(data, cfg, progress)?;
+        Ok(Trained {
+            model,
+            recon: recon.sample.into_iter().zip(recon.rmse).collect(),
+        })
+    }
+
+    fn save(&self, weights: &Path) -> Result<()> {
         save_checkpoint(weights, &self.model.params, &self.meta)
     }
 
-    /// Loads a SegDiff checkpoint; a checkpoint of another policy is an error naming it.
-    pub fn load(weights: &Path, device: &Device) -> Result<Self> {
+    fn load(weights: &Path, device: &Device) -> Result<Self> {
         let meta: SegDiffMeta = load_sidecar(weights, POLICY_NAME)?;
         meta.config.validate()?;
         let model = CondModel::build(meta.model.clone(), device)?;
         load_checkpoint(weights, &model.params)?;
         Ok(SegDiffModel { meta, model })
     }
-}
 
-impl RegisteredModel for SegDiffModel {
-    type Config = SegDiffConfig;
-    type Inference = SegDiffInference;
-    type Runtime = SegDiffPolicy;
+    fn card(&self) -> ModelCard {
+        ModelCard {
+            train_samples: self.meta.train_samples,
+            params: self.model.params.num_elements(),
+            summary: serde_json::json!({
+                "policy": POLICY_NAME,
+                "train_samples": self.meta.train_samples,
+                "final_loss": self.meta.final_loss,
+                "recon": self.meta.recon,
+            }),
+        }
+    }
 
-    fn train(
-        req: &TrainRequest,
-        cfg: &SegDiffConfig,
-        progress: &mut dyn FnMut(TrainProgress),
-    ) -> Result<(Self, Vec<(usize, f32)>)> {
-        let (model, recon) = train_segdiff(
-            req.episodes,
-            cfg,
-            req.task,
-            req.obs_layout,
-            req.dataset_hash,
-            req.device,
-            progress,
-        )?;
-        Ok((model, recon.sample.into_iter().zip(recon.rmse).collect()))
+    fn config(&self) -> &SegDiffConfig {
+        &self.meta.config
     }
-    fn save(&self, weights: &Path) -> Result<()> {
-        SegDiffModel::save(self, weights)
-    }
-    fn load(weights: &Path, device: &Device) -> Result<Self> {
-        SegDiffModel::load(weights, device)
-    }
-    fn summary(&self) -> serde_json::Value {
-        serde_json::json!({
-            "policy": POLICY_NAME,
-            "train_samples": self.meta.train_samples,
-            "final_loss": self.meta.final_loss,
-            "recon": self.meta.recon,
-        })
-    }
-    fn train_samples(&self) -> usize {
-        self.meta.train_samples
-    }
-    fn param_count(&self) -> usize {
-        self.model.params.num_elements()
-    }
-    fn stored_inference(&self) -> &SegDiffInference {
-        &self.meta.config.inference
-    }
-    fn config_inference(cfg: &SegDiffConfig) -> &SegDiffInference {
-        &cfg.inference
-    }
+
     fn into_runtime(self, inference: SegDiffInference) -> Result<SegDiffPolicy> {
         SegDiffPolicy::new(self, inference)
     }

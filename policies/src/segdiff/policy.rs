@@ -27,12 +27,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use segbench_core::traj::resample_actions;
-use segbench_core::{Action, ObsHistory, Policy, PolicyError, Telemetry};
+use segbench_core::{Action, ObsHistory, Telemetry};
 
 use crate::codec::{decode_all, encode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
 use crate::common::random::randn;
-use crate::common::slots::{SlotState, Slots};
+use crate::common::slots::{slot_policy, SlotState, Slots};
 use crate::segdiff::config::SegDiffInference;
 use crate::segdiff::dte::{combine, Branch};
 use crate::segdiff::model::{SegDiffModel, POLICY_NAME};
@@ -144,10 +144,6 @@ impl SegDiffPolicy {
     /// The model.
     pub fn model(&self) -> &SegDiffModel {
         &self.model
-    }
-
-    fn err(&self, e: EngineError) -> PolicyError {
-        e.into_policy_error(POLICY_NAME)
     }
 
     /// Has the slot's end effector reached its keypose (segment end)?
@@ -379,33 +375,11 @@ impl SegDiffPolicy {
     }
 }
 
-impl Policy for SegDiffPolicy {
-    fn name(&self) -> &str {
-        POLICY_NAME
-    }
-
-    fn n_obs_steps(&self) -> usize {
-        self.model.meta.config.n_obs_steps
-    }
-
-    fn reset(&mut self, n_envs: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset(n_envs, seed);
-        Ok(())
-    }
-
-    fn reset_slot(&mut self, slot: usize, seed: u64) -> std::result::Result<(), PolicyError> {
-        self.slots.reset_slot(slot, seed)
-    }
-
-    fn act(&mut self, obs: &[ObsHistory]) -> std::result::Result<Vec<Action>, PolicyError> {
-        self.slots.check_batch(POLICY_NAME, obs.len())?;
-        self.step_batch(obs).map_err(|e| self.err(e))
-    }
-
-    fn telemetry(&self) -> Vec<Telemetry> {
-        self.slots.telemetry()
-    }
-}
+slot_policy!(SegDiffPolicy, POLICY_NAME, |p| p
+    .model
+    .meta
+    .config
+    .n_obs_steps);
 
 /// Branch names in table order (for counters).
 pub fn branch_names() -> Vec<&'static str> {

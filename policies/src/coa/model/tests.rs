@@ -3,8 +3,9 @@
 //! and the policy's telemetry.
 
 use super::*;
-use crate::api::entry;
+use crate::api::{entry, TrainRequest};
 use crate::coa::samples::ProprioMap;
+use crate::samples::TrainEpisode;
 use segbench_core::{Action, ObsHistory, Observation, Policy};
 
 const QUAT: [f32; 4] = [0.0, 0.0, 0.0, 1.0];
@@ -53,7 +54,18 @@ fn cfg(steps: u64, seed: u64) -> CoaConfig {
 }
 
 fn train(eps: &[TrainEpisode], c: &CoaConfig) -> CoaModel {
-    train_coa(eps, c, "t", &layout(), "h", &Device::Cpu, &mut |_| {}).unwrap()
+    train_coa(
+        &TrainData {
+            episodes: eps,
+            task: "t",
+            obs_layout: &layout(),
+            dataset_hash: "h",
+            device: &Device::Cpu,
+        },
+        c,
+        &mut |_| {},
+    )
+    .unwrap()
 }
 
 #[test]
@@ -77,9 +89,17 @@ fn teacher_forced_head_0_reproduces_a_memorised_chain_and_generation_follows_it(
     let mut c = cfg(600, 0);
     c.optim.lr_warmup_steps = 20;
     let mut curve = Vec::new();
-    let m = train_coa(&eps, &c, "t", &layout(), "h", &Device::Cpu, &mut |p| {
-        curve.push(p.mean_loss)
-    })
+    let m = train_coa(
+        &TrainData {
+            episodes: &eps,
+            task: "t",
+            obs_layout: &layout(),
+            dataset_hash: "h",
+            device: &Device::Cpu,
+        },
+        &c,
+        &mut |p| curve.push(p.mean_loss),
+    )
     .unwrap();
     assert!(m.meta.final_action_l1 < 0.03, "{curve:?}");
     // The full-segment chain from frame 0, normalised, keyframe first.
@@ -159,16 +179,18 @@ fn bad_demonstrations_are_errors_naming_the_demo_and_write_nothing() {
     let e = entry::<CoaModel>(POLICY_NAME, "test");
     let run = |eps: &[TrainEpisode], sets: &[(String, String)]| {
         let req = TrainRequest {
-            episodes: eps,
-            task: "t",
-            obs_layout: &layout(),
-            dataset_hash: "h",
+            data: TrainData {
+                episodes: eps,
+                task: "t",
+                obs_layout: &layout(),
+                dataset_hash: "h",
+                device: &Device::Cpu,
+            },
             profile: "quick",
             config_toml: None,
             sets,
             seed: 0,
             out: &out,
-            device: &Device::Cpu,
         };
         (e.train)(&req, &mut |_| {})
             .map(|_| ())
