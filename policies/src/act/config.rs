@@ -14,6 +14,7 @@ use crate::api::{InferenceOverrides, RegistryConfig};
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::{LrScheduleKind, OptimConfig};
 use crate::cond_model::NormConfig;
+use crate::nets::blocks::BlockDims;
 
 /// Sizes of the CVAE transformer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,6 +54,16 @@ impl Default for ActNetConfig {
 }
 
 impl ActNetConfig {
+    /// Sizes of one encoder / decoder block.
+    pub fn block(&self) -> BlockDims {
+        BlockDims {
+            dim: self.hidden_dim,
+            n_head: self.n_head,
+            ff_dim: self.ff_dim,
+            p_drop: self.dropout,
+        }
+    }
+
     /// Checks the sizes, naming the bad one.
     pub fn validate(&self) -> Result<()> {
         if self.hidden_dim == 0 {

@@ -22,7 +22,7 @@ use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::optim::Optimizer;
 use crate::common::params::ParamStore;
 use crate::common::random::randn;
-use crate::common::train_loop::{check_finite_loss, LossWindow, ShuffledOrder};
+use crate::common::train_loop::{LossWindow, ShuffledOrder};
 use crate::cond_model::{fit_normalizer, TrainProgress};
 use crate::nets::layers::Ctx;
 use crate::samples::{action_window, check_episodes};
@@ -135,13 +135,7 @@ pub fn train_act(
     cfg: &ActConfig,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<ActModel> {
-    let TrainData {
-        episodes,
-        task,
-        obs_layout,
-        dataset_hash,
-        device,
-    } = *data;
+    let (episodes, device) = (data.episodes, data.device);
     cfg.validate()?;
     let k = cfg.chunk_size;
     let mut obs_rows = Vec::new();
@@ -157,7 +151,7 @@ pub fn train_act(
     let obs_dim =
         obs_dim.ok_or_else(|| EngineError::invalid("demonstrations", 0, "at least one episode"))?;
     let n = obs_rows.len() / obs_dim;
-    let tokens = ActTokens::from_layout(obs_layout, obs_dim, k)?;
+    let tokens = ActTokens::from_layout(data.obs_layout, obs_dim, k)?;
     let obs_norm = fit_normalizer(&obs_rows, obs_dim, cfg.normalizer.obs_range_floor)?;
     let act_norm = fit_normalizer(&target, ENC_DIM, cfg.normalizer.action_range_floor)?;
     obs_norm.normalize_slice(&mut obs_rows)?;
@@ -170,13 +164,13 @@ pub fn train_act(
 
     let mut meta = ActMeta {
         policy: POLICY_NAME.to_string(),
-        task: task.to_string(),
+        task: data.task.to_string(),
         config: cfg.clone(),
         tokens,
         obs_norm,
         act_norm,
-        obs_layout: obs_layout.clone(),
-        dataset_hash: dataset_hash.to_string(),
+        obs_layout: data.obs_layout.clone(),
+        dataset_hash: data.dataset_hash.to_string(),
         train_samples: n,
         final_loss: f32::NAN,
         final_l1: f32::NAN,
@@ -211,11 +205,9 @@ pub fn train_act(
         let l1 = (pred - &act_t)?.abs()?.mean_all()?;
         let kl = kl_divergence(&mu, &logvar)?;
         let loss = (&l1 + (&kl * cfg.kl_weight)?)?;
-        let lv = loss.to_scalar::<f32>()?;
-        check_finite_loss("ACT training loss", step, lv)?;
-        optim.backward_step(&loss)?;
-        let terms = [lv, l1.to_scalar::<f32>()?, kl.to_scalar::<f32>()?];
-        if let Some([loss, l1, kl]) = window.push(step, terms, progress) {
+        let terms = [&loss, &l1, &kl];
+        let name = "ACT training loss";
+        if let Some([loss, l1, kl]) = window.step(name, step, &mut optim, terms, progress)? {
             (meta.final_loss, meta.final_l1, meta.final_kl) = (loss, l1, kl);
         }
     }

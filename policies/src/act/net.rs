@@ -25,7 +25,8 @@ use crate::act::config::ActNetConfig;
 use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::params::{Init, ParamBuilder};
-use crate::nets::layers::{Attention, Ctx, FeedForward, LayerNorm, Linear};
+use crate::nets::blocks::{DecoderBlock, EncoderBlock};
+use crate::nets::layers::{Ctx, LayerNorm, Linear};
 
 /// Which observation values feed which token (fixed at training time, stored in the
 /// checkpoint).
@@ -118,75 +119,6 @@ impl ActTokens {
     }
 }
 
-#[derive(Debug, Clone)]
-struct EncoderLayer {
-    norm1: LayerNorm,
-    attn: Attention,
-    norm2: LayerNorm,
-    ff: FeedForward,
-    p: f64,
-}
-
-impl EncoderLayer {
-    fn new(pb: &mut ParamBuilder, c: &ActNetConfig) -> Result<Self> {
-        Ok(Self {
-            norm1: LayerNorm::new(&mut pb.sub("norm1"), c.hidden_dim)?,
-            attn: Attention::new_self(&mut pb.sub("self_attn"), c.hidden_dim, c.n_head, c.dropout)?,
-            norm2: LayerNorm::new(&mut pb.sub("norm2"), c.hidden_dim)?,
-            ff: FeedForward::new(&mut pb.sub("ff"), c.hidden_dim, c.ff_dim, c.dropout)?,
-            p: c.dropout,
-        })
-    }
-
-    fn forward(&self, x: &Tensor, ctx: &mut Ctx) -> Result<Tensor> {
-        let h = self
-            .attn
-            .forward(&self.norm1.forward(x, ctx)?, None, None, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p)?)?;
-        let h = self.ff.forward(&self.norm2.forward(&x, ctx)?, ctx)?;
-        Ok((x + ctx.dropout(&h, self.p)?)?)
-    }
-}
-
-#[derive(Debug, Clone)]
-struct DecoderLayer {
-    norm1: LayerNorm,
-    self_attn: Attention,
-    norm2: LayerNorm,
-    cross_attn: Attention,
-    norm3: LayerNorm,
-    ff: FeedForward,
-    p: f64,
-}
-
-impl DecoderLayer {
-    fn new(pb: &mut ParamBuilder, c: &ActNetConfig) -> Result<Self> {
-        let d = c.hidden_dim;
-        Ok(Self {
-            norm1: LayerNorm::new(&mut pb.sub("norm1"), d)?,
-            self_attn: Attention::new_self(&mut pb.sub("self_attn"), d, c.n_head, c.dropout)?,
-            norm2: LayerNorm::new(&mut pb.sub("norm2"), d)?,
-            cross_attn: Attention::new_cross(&mut pb.sub("cross_attn"), d, c.n_head, c.dropout)?,
-            norm3: LayerNorm::new(&mut pb.sub("norm3"), d)?,
-            ff: FeedForward::new(&mut pb.sub("ff"), d, c.ff_dim, c.dropout)?,
-            p: c.dropout,
-        })
-    }
-
-    fn forward(&self, x: &Tensor, memory: &Tensor, ctx: &mut Ctx) -> Result<Tensor> {
-        let h = self
-            .self_attn
-            .forward(&self.norm1.forward(x, ctx)?, None, None, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p)?)?;
-        let h = self
-            .cross_attn
-            .forward(&self.norm2.forward(&x, ctx)?, Some(memory), None, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p)?)?;
-        let h = self.ff.forward(&self.norm3.forward(&x, ctx)?, ctx)?;
-        Ok((x + ctx.dropout(&h, self.p)?)?)
-    }
-}
-
 /// The CVAE transformer.
 #[derive(Debug, Clone)]
 pub struct ActNet {
@@ -197,17 +129,17 @@ pub struct ActNet {
     proprio_proj: Linear,
     action_proj: Linear,
     cvae_pos: Tensor,
-    cvae_layers: Vec<EncoderLayer>,
+    cvae_layers: Vec<EncoderBlock>,
     cvae_norm: LayerNorm,
     latent_proj: Linear,
     // Decoder side.
     latent_in: Linear,
     obs_proj: Vec<Linear>,
     mem_pos: Tensor,
-    enc_layers: Vec<EncoderLayer>,
+    enc_layers: Vec<EncoderBlock>,
     enc_norm: LayerNorm,
     queries: Tensor,
-    dec_layers: Vec<DecoderLayer>,
+    dec_layers: Vec<DecoderBlock>,
     dec_norm: LayerNorm,
     head: Linear,
 }
@@ -242,7 +174,7 @@ impl ActNet {
             action_proj: Linear::gpt(&mut pb.sub("cvae.action_proj"), ENC_DIM, d)?,
             cvae_pos: pb.get("cvae.pos", &[1, 2 + k, d], emb, false)?,
             cvae_layers: (0..config.cvae_layers)
-                .map(|i| EncoderLayer::new(&mut pb.sub(format!("cvae.layers.{i}")), config))
+                .map(|i| EncoderBlock::new(&mut pb.sub(format!("cvae.layers.{i}")), config.block()))
                 .collect::<Result<_>>()?,
             cvae_norm: LayerNorm::new(&mut pb.sub("cvae.norm"), d)?,
             latent_proj: Linear::gpt(&mut pb.sub("cvae.latent_proj"), d, 2 * config.latent_dim)?,
@@ -250,12 +182,20 @@ impl ActNet {
             mem_pos: pb.get("mem_pos", &[1, 1 + obs_proj.len(), d], emb, false)?,
             obs_proj,
             enc_layers: (0..config.enc_layers)
-                .map(|i| EncoderLayer::new(&mut pb.sub(format!("encoder.layers.{i}")), config))
+                .map(|i| {
+                    EncoderBlock::new(&mut pb.sub(format!("encoder.layers.{i}")), config.block())
+                })
                 .collect::<Result<_>>()?,
             enc_norm: LayerNorm::new(&mut pb.sub("encoder.norm"), d)?,
             queries: pb.get("queries", &[1, k, d], emb, false)?,
             dec_layers: (0..config.dec_layers)
-                .map(|i| DecoderLayer::new(&mut pb.sub(format!("decoder.layers.{i}")), config))
+                .map(|i| {
+                    DecoderBlock::new(
+                        &mut pb.sub(format!("decoder.layers.{i}")),
+                        config.block(),
+                        false,
+                    )
+                })
                 .collect::<Result<_>>()?,
             dec_norm: LayerNorm::new(&mut pb.sub("decoder.norm"), d)?,
             head: Linear::gpt(&mut pb.sub("head"), d, ENC_DIM)?,
@@ -338,7 +278,7 @@ impl ActNet {
             .broadcast_as((b, self.tokens.chunk_size, d))?
             .contiguous()?;
         for l in &self.dec_layers {
-            x = l.forward(&x, &m, ctx)?;
+            x = l.forward(&x, &m, None, None, ctx)?;
         }
         let x = self.dec_norm.forward(&x, ctx)?;
         self.head.forward(&x)

@@ -20,7 +20,7 @@ use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::{fit_normalizer, MinMaxNormalizer};
 use crate::common::optim::Optimizer;
 use crate::common::params::ParamStore;
-use crate::common::train_loop::{check_finite_loss, LossWindow, ShuffledOrder};
+use crate::common::train_loop::{LossWindow, ShuffledOrder};
 use crate::nets::layers::{mish, Linear};
 use crate::samples::{action_window, check_episodes, obs_history};
 
@@ -129,13 +129,7 @@ pub fn train_bc(
     cfg: &BcConfig,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<BcModel> {
-    let TrainData {
-        episodes,
-        task,
-        obs_layout,
-        dataset_hash,
-        device,
-    } = *data;
+    let (episodes, device) = (data.episodes, data.device);
     cfg.validate()?;
     let (h, k) = (cfg.n_obs_steps, cfg.chunk_size);
     let obs_dim = check_episodes(episodes)
@@ -157,13 +151,13 @@ pub fn train_bc(
     let n = cond.len() / cdim;
     let mut meta = BcMeta {
         policy: POLICY_NAME.to_string(),
-        task: task.to_string(),
+        task: data.task.to_string(),
         config: cfg.clone(),
         obs_dim,
         obs_norm,
         act_norm,
-        obs_layout: obs_layout.clone(),
-        dataset_hash: dataset_hash.to_string(),
+        obs_layout: data.obs_layout.clone(),
+        dataset_hash: data.dataset_hash.to_string(),
         train_samples: n,
         final_loss: f32::NAN,
     };
@@ -179,10 +173,8 @@ pub fn train_bc(
         let x = Tensor::from_vec(xb, (bs, cdim), device)?;
         let y = Tensor::from_vec(yb, (bs, tdim), device)?;
         let loss = (model.forward(&x)? - y)?.sqr()?.mean_all()?;
-        let lv = loss.to_scalar::<f32>()?;
-        check_finite_loss("BC training loss", step, lv)?;
-        optim.backward_step(&loss)?;
-        if let Some([mean]) = window.push(step, [lv], progress) {
+        let name = "BC training loss";
+        if let Some([mean]) = window.step(name, step, &mut optim, [&loss], progress)? {
             meta.final_loss = mean;
         }
     }

@@ -28,7 +28,7 @@ use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::optim::Optimizer;
 use crate::common::params::ParamStore;
-use crate::common::train_loop::{check_finite_loss, LossWindow};
+use crate::common::train_loop::LossWindow;
 use crate::cond_model::{fit_normalizer, TrainProgress};
 use crate::nets::layers::Ctx;
 use crate::nets::tokens::field_tokens;
@@ -262,17 +262,11 @@ struct ChainData {
 
 /// Trains CoA on `episodes`.
 pub fn train_coa(
-    data: &TrainData,
+    source: &TrainData,
     cfg: &CoaConfig,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<CoaModel> {
-    let TrainData {
-        episodes,
-        task,
-        obs_layout,
-        dataset_hash,
-        device,
-    } = *data;
+    let (episodes, device) = (source.episodes, source.device);
     cfg.validate()?;
     let obs_dim = check_episodes(episodes)
         .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for CoA"))?
@@ -285,7 +279,7 @@ pub fn train_coa(
         cfg.keyframe_at_arrival,
         cfg.max_chain_len,
     )?;
-    let proprio_map = ProprioMap::from_layout(obs_layout, obs_dim)?;
+    let proprio_map = ProprioMap::from_layout(source.obs_layout, obs_dim)?;
     let mut data = ChainData {
         obs: Vec::new(),
         actions: Vec::new(),
@@ -312,19 +306,19 @@ pub fn train_coa(
 
     let tokens = CoaTokens {
         obs_dim,
-        obs_tokens: field_tokens(obs_layout, obs_dim)?,
+        obs_tokens: field_tokens(source.obs_layout, obs_dim)?,
         chain_len,
     };
     let mut meta = CoaMeta {
         policy: POLICY_NAME.to_string(),
-        task: task.to_string(),
+        task: source.task.to_string(),
         config: cfg.clone(),
         tokens,
         proprio: proprio_map,
         obs_norm,
         act_norm,
-        obs_layout: obs_layout.clone(),
-        dataset_hash: dataset_hash.to_string(),
+        obs_layout: source.obs_layout.clone(),
+        dataset_hash: source.dataset_hash.to_string(),
         train_samples: data.segments.len(),
         final_loss: f32::NAN,
         final_action_l1: f32::NAN,
@@ -379,11 +373,9 @@ pub fn train_coa(
         let l_lat =
             ((x - e_tgt)?.abs()?.broadcast_mul(&mask_t)?.sum_all()? / f64::from(valid * d as f32))?;
         let loss = (&l_act + (&l_lat * cfg.latent_weight)?)?;
-        let lv = loss.to_scalar::<f32>()?;
-        check_finite_loss("CoA training loss", step, lv)?;
-        optim.backward_step(&loss)?;
-        let terms = [lv, l_act.to_scalar::<f32>()?, l_lat.to_scalar::<f32>()?];
-        if let Some([loss, a, z]) = window.push(step, terms, progress) {
+        let terms = [&loss, &l_act, &l_lat];
+        let name = "CoA training loss";
+        if let Some([loss, a, z]) = window.step(name, step, &mut optim, terms, progress)? {
             (meta.final_loss, meta.final_action_l1, meta.final_latent_l1) = (loss, a, z);
         }
     }

@@ -28,9 +28,8 @@ use crate::coa::config::CoaNetConfig;
 use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::params::{Init, ParamBuilder};
-use crate::nets::layers::{
-    causal_mask, sinusoidal_embedding, Attention, Ctx, FeedForward, LayerNorm, Linear,
-};
+use crate::nets::blocks::{DecoderBlock, EncoderBlock};
+use crate::nets::layers::{causal_mask, sinusoidal_embedding, Ctx, LayerNorm, Linear};
 use crate::nets::tokens::FieldToken;
 
 /// Data-dependent sizes of the network (fixed at training time, stored in the checkpoint).
@@ -45,92 +44,6 @@ pub struct CoaTokens {
     pub chain_len: usize,
 }
 
-#[derive(Debug, Clone)]
-struct EncoderLayer {
-    norm1: LayerNorm,
-    attn: Attention,
-    norm2: LayerNorm,
-    ff: FeedForward,
-    p: f64,
-}
-
-impl EncoderLayer {
-    fn new(pb: &mut ParamBuilder, c: &CoaNetConfig) -> Result<Self> {
-        Ok(Self {
-            norm1: LayerNorm::new(&mut pb.sub("norm1"), c.hidden_dim)?,
-            attn: Attention::new_self(&mut pb.sub("self_attn"), c.hidden_dim, c.n_head, c.dropout)?,
-            norm2: LayerNorm::new(&mut pb.sub("norm2"), c.hidden_dim)?,
-            ff: FeedForward::new(&mut pb.sub("ff"), c.hidden_dim, c.ff_dim, c.dropout)?,
-            p: c.dropout,
-        })
-    }
-
-    fn forward(&self, x: &Tensor, ctx: &mut Ctx) -> Result<Tensor> {
-        let h = self
-            .attn
-            .forward(&self.norm1.forward(x, ctx)?, None, None, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p)?)?;
-        let h = self.ff.forward(&self.norm2.forward(&x, ctx)?, ctx)?;
-        Ok((x + ctx.dropout(&h, self.p)?)?)
-    }
-}
-
-/// A causal decoder layer; MTP heads add a second feed-forward sublayer (the authors'
-/// `MTPHeadLayer` differs from the trunk's layers only by the extra MLP).
-#[derive(Debug, Clone)]
-struct DecoderLayer {
-    norm1: LayerNorm,
-    self_attn: Attention,
-    norm2: LayerNorm,
-    cross_attn: Attention,
-    norm3: LayerNorm,
-    ff: FeedForward,
-    extra: Option<(LayerNorm, FeedForward)>,
-    p: f64,
-}
-
-impl DecoderLayer {
-    fn new(pb: &mut ParamBuilder, c: &CoaNetConfig, extra_ff: bool) -> Result<Self> {
-        let d = c.hidden_dim;
-        let extra = if extra_ff {
-            Some((
-                LayerNorm::new(&mut pb.sub("norm4"), d)?,
-                FeedForward::new(&mut pb.sub("ff2"), d, c.ff_dim, c.dropout)?,
-            ))
-        } else {
-            None
-        };
-        Ok(Self {
-            norm1: LayerNorm::new(&mut pb.sub("norm1"), d)?,
-            self_attn: Attention::new_self(&mut pb.sub("self_attn"), d, c.n_head, c.dropout)?,
-            norm2: LayerNorm::new(&mut pb.sub("norm2"), d)?,
-            cross_attn: Attention::new_cross(&mut pb.sub("cross_attn"), d, c.n_head, c.dropout)?,
-            norm3: LayerNorm::new(&mut pb.sub("norm3"), d)?,
-            ff: FeedForward::new(&mut pb.sub("ff"), d, c.ff_dim, c.dropout)?,
-            extra,
-            p: c.dropout,
-        })
-    }
-
-    fn forward(&self, x: &Tensor, memory: &Tensor, mask: &Tensor, ctx: &mut Ctx) -> Result<Tensor> {
-        let h = self
-            .self_attn
-            .forward(&self.norm1.forward(x, ctx)?, None, Some(mask), ctx)?;
-        let x = (x + ctx.dropout(&h, self.p)?)?;
-        let h = self
-            .cross_attn
-            .forward(&self.norm2.forward(&x, ctx)?, Some(memory), None, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p)?)?;
-        let h = self.ff.forward(&self.norm3.forward(&x, ctx)?, ctx)?;
-        let mut x = (x + ctx.dropout(&h, self.p)?)?;
-        if let Some((norm, ff)) = &self.extra {
-            let h = ff.forward(&norm.forward(&x, ctx)?, ctx)?;
-            x = (x + ctx.dropout(&h, self.p)?)?;
-        }
-        Ok(x)
-    }
-}
-
 /// The CoA encoder-decoder.
 #[derive(Debug, Clone)]
 pub struct CoaNet {
@@ -139,12 +52,12 @@ pub struct CoaNet {
     obs_proj: Vec<Linear>,
     action_embed: Linear,
     mem_pos: Tensor,
-    enc_layers: Vec<EncoderLayer>,
+    enc_layers: Vec<EncoderBlock>,
     enc_norm: LayerNorm,
     sos: Tensor,
     query_pos: Tensor,
-    dec_layers: Vec<DecoderLayer>,
-    heads: Vec<DecoderLayer>,
+    dec_layers: Vec<DecoderBlock>,
+    heads: Vec<DecoderBlock>,
     out_norm: LayerNorm,
     action_head: Linear,
     causal: Tensor,
@@ -183,18 +96,24 @@ impl CoaNet {
             mem_pos: pb.get("mem_pos", &[1, obs_proj.len() + 1, d], emb, false)?,
             obs_proj,
             enc_layers: (0..config.enc_layers)
-                .map(|i| EncoderLayer::new(&mut pb.sub(format!("encoder.layers.{i}")), config))
+                .map(|i| {
+                    EncoderBlock::new(&mut pb.sub(format!("encoder.layers.{i}")), config.block())
+                })
                 .collect::<Result<_>>()?,
             enc_norm: LayerNorm::new(&mut pb.sub("encoder.norm"), d)?,
             sos: pb.get("sos", &[1, 1, d], emb, false)?,
             query_pos,
             dec_layers: (0..config.dec_layers)
                 .map(|i| {
-                    DecoderLayer::new(&mut pb.sub(format!("decoder.layers.{i}")), config, false)
+                    DecoderBlock::new(
+                        &mut pb.sub(format!("decoder.layers.{i}")),
+                        config.block(),
+                        false,
+                    )
                 })
                 .collect::<Result<_>>()?,
             heads: (0..config.mtp_heads)
-                .map(|j| DecoderLayer::new(&mut pb.sub(format!("mtp.{j}")), config, true))
+                .map(|j| DecoderBlock::new(&mut pb.sub(format!("mtp.{j}")), config.block(), true))
                 .collect::<Result<_>>()?,
             out_norm: LayerNorm::new(&mut pb.sub("out_norm"), d)?,
             action_head: Linear::gpt(&mut pb.sub("action_head"), d, ENC_DIM)?,
@@ -269,13 +188,13 @@ impl CoaNet {
         let pos = self.query_pos.narrow(1, 0, m)?;
         let mut x = inputs.broadcast_add(&pos)?;
         for l in &self.dec_layers {
-            x = l.forward(&x, memory, &mask, ctx)?;
+            x = l.forward(&x, memory, Some(&mask), None, ctx)?;
         }
         let outs = self
             .heads
             .iter()
             .take(heads)
-            .map(|h| h.forward(&x, memory, &mask, ctx))
+            .map(|h| h.forward(&x, memory, Some(&mask), None, ctx))
             .collect::<Result<Vec<_>>>()?;
         let stacked = Tensor::stack(&outs, 2)?;
         debug_assert_eq!(stacked.dims(), [b, m, heads.min(self.heads.len()), d]);

@@ -5,11 +5,13 @@
 //! the caller's progress callback. The RNG stays the caller's, so a policy keeps its own
 //! seeded streams and its weights do not change with this module.
 
+use candle_core::Tensor;
 use rand::seq::SliceRandom;
 use rand::Rng;
 
 use crate::api::TrainProgress;
 use crate::common::error::{EngineError, Result};
+use crate::common::optim::Optimizer;
 
 /// Sample indices `0..n` in epoch-shuffled order.
 #[derive(Debug, Clone)]
@@ -88,6 +90,27 @@ impl<const N: usize> LossWindow<N> {
             sum: [0.0; N],
             n: 0,
         }
+    }
+
+    /// One optimisation step of step `step` (0-based): `terms[0]` is the loss to minimise
+    /// (an error naming `what` and the step unless finite), the others are its parts to
+    /// log. Steps `optim` on the loss, then [`push`](Self::push)es every term's value.
+    pub fn step(
+        &mut self,
+        what: &str,
+        step: u64,
+        optim: &mut Optimizer,
+        terms: [&Tensor; N],
+        progress: &mut dyn FnMut(TrainProgress),
+    ) -> Result<Option<[f32; N]>> {
+        let loss = terms[0].to_scalar::<f32>()?;
+        check_finite_loss(what, step, loss)?;
+        optim.backward_step(terms[0])?;
+        let mut values = [loss; N];
+        for (v, t) in values.iter_mut().zip(terms).skip(1) {
+            *v = t.to_scalar::<f32>()?;
+        }
+        Ok(self.push(step, values, progress))
     }
 
     /// Adds the terms of step `step` (0-based). When the step closes a window (or is the

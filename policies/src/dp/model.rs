@@ -61,18 +61,12 @@ pub fn train_dp(
     cfg: &DpConfig,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<DpModel> {
-    let TrainData {
-        episodes,
-        task,
-        obs_layout,
-        dataset_hash,
-        device,
-    } = *data;
+    let (episodes, device) = (data.episodes, data.device);
     cfg.validate()?;
     let relabelled;
     let episodes = match &cfg.awe {
         Some(awe) => {
-            relabelled = relabel_with_awe(episodes, obs_layout, awe)?;
+            relabelled = relabel_with_awe(episodes, data.obs_layout, awe)?;
             &relabelled[..]
         }
         None => episodes,
@@ -97,11 +91,11 @@ pub fn train_dp(
     )?;
     let meta = DpMeta {
         policy: POLICY_NAME.to_string(),
-        task: task.to_string(),
+        task: data.task.to_string(),
         config: cfg.clone(),
         model: model.spec.clone(),
-        obs_layout: obs_layout.clone(),
-        dataset_hash: dataset_hash.to_string(),
+        obs_layout: data.obs_layout.clone(),
+        dataset_hash: data.dataset_hash.to_string(),
         train_samples: samples.n,
         train_steps: steps,
         final_loss: last_loss,

@@ -7,6 +7,7 @@
 //! The data-dependent sizes (T, D, C and how C splits into observation tokens) are a
 //! separate [`NetShape`], fixed by the policy, not by the user.
 
+pub mod blocks;
 pub mod fused;
 pub mod layers;
 pub mod mlp;

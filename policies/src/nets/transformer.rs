@@ -21,9 +21,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::error::{EngineError, Result};
 use crate::common::params::{Init, ParamBuilder};
-use crate::nets::layers::{
-    mish, sinusoidal_embedding, Attention, Ctx, FeedForward, LayerNorm, Linear, MASK_VALUE,
-};
+use crate::nets::blocks::{BlockDims, DecoderBlock, EncoderBlock};
+use crate::nets::layers::{mish, sinusoidal_embedding, Ctx, LayerNorm, Linear, MASK_VALUE};
 use crate::nets::NetShape;
 
 /// Transformer hyperparameters. Defaults are the paper profile (DP's transformer config:
@@ -56,6 +55,16 @@ impl Default for TransformerConfig {
 }
 
 impl TransformerConfig {
+    /// Sizes of one encoder / decoder block.
+    pub fn block(&self) -> BlockDims {
+        BlockDims {
+            dim: self.n_emb,
+            n_head: self.n_head,
+            ff_dim: self.ff_dim,
+            p_drop: self.p_drop_attn,
+        }
+    }
+
     /// The paper profile (same as `Default`).
     pub fn paper() -> Self {
         Self {
@@ -123,99 +132,9 @@ impl TransformerConfig {
 }
 
 #[derive(Debug, Clone)]
-struct DecoderLayer {
-    norm1: LayerNorm,
-    self_attn: Attention,
-    norm2: LayerNorm,
-    cross_attn: Attention,
-    norm3: LayerNorm,
-    ff: FeedForward,
-    p_drop: f64,
-}
-
-impl DecoderLayer {
-    fn new(pb: &mut ParamBuilder, c: &TransformerConfig) -> Result<Self> {
-        Ok(Self {
-            norm1: LayerNorm::new(&mut pb.sub("norm1"), c.n_emb)?,
-            self_attn: Attention::new_self(
-                &mut pb.sub("self_attn"),
-                c.n_emb,
-                c.n_head,
-                c.p_drop_attn,
-            )?,
-            norm2: LayerNorm::new(&mut pb.sub("norm2"), c.n_emb)?,
-            cross_attn: Attention::new_cross(
-                &mut pb.sub("cross_attn"),
-                c.n_emb,
-                c.n_head,
-                c.p_drop_attn,
-            )?,
-            norm3: LayerNorm::new(&mut pb.sub("norm3"), c.n_emb)?,
-            ff: FeedForward::new(&mut pb.sub("ff"), c.n_emb, c.ff_dim, c.p_drop_attn)?,
-            p_drop: c.p_drop_attn,
-        })
-    }
-
-    fn forward(
-        &self,
-        x: &Tensor,
-        memory: &Tensor,
-        tgt_mask: Option<&Tensor>,
-        mem_mask: Option<&Tensor>,
-        ctx: &mut Ctx,
-    ) -> Result<Tensor> {
-        let h = self
-            .self_attn
-            .forward(&self.norm1.forward(x, ctx)?, None, tgt_mask, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p_drop)?)?;
-        let h =
-            self.cross_attn
-                .forward(&self.norm2.forward(&x, ctx)?, Some(memory), mem_mask, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p_drop)?)?;
-        let h = self.ff.forward(&self.norm3.forward(&x, ctx)?, ctx)?;
-        Ok((x + ctx.dropout(&h, self.p_drop)?)?)
-    }
-}
-
-#[derive(Debug, Clone)]
-struct EncoderLayer {
-    norm1: LayerNorm,
-    self_attn: Attention,
-    norm2: LayerNorm,
-    ff: FeedForward,
-    p_drop: f64,
-}
-
-impl EncoderLayer {
-    fn new(pb: &mut ParamBuilder, c: &TransformerConfig) -> Result<Self> {
-        Ok(Self {
-            norm1: LayerNorm::new(&mut pb.sub("norm1"), c.n_emb)?,
-            self_attn: Attention::new_self(
-                &mut pb.sub("self_attn"),
-                c.n_emb,
-                c.n_head,
-                c.p_drop_attn,
-            )?,
-            norm2: LayerNorm::new(&mut pb.sub("norm2"), c.n_emb)?,
-            ff: FeedForward::new(&mut pb.sub("ff"), c.n_emb, c.ff_dim, c.p_drop_attn)?,
-            p_drop: c.p_drop_attn,
-        })
-    }
-
-    fn forward(&self, x: &Tensor, ctx: &mut Ctx) -> Result<Tensor> {
-        let h = self
-            .self_attn
-            .forward(&self.norm1.forward(x, ctx)?, None, None, ctx)?;
-        let x = (x + ctx.dropout(&h, self.p_drop)?)?;
-        let h = self.ff.forward(&self.norm2.forward(&x, ctx)?, ctx)?;
-        Ok((x + ctx.dropout(&h, self.p_drop)?)?)
-    }
-}
-
-#[derive(Debug, Clone)]
 enum CondEncoder {
     Mlp(Linear, Linear),
-    Layers(Vec<EncoderLayer>),
+    Layers(Vec<EncoderBlock>),
 }
 
 /// The transformer noise network.
@@ -228,7 +147,7 @@ pub struct TransformerNet {
     cond_obs_emb: Option<Linear>,
     cond_pos_emb: Tensor,
     encoder: CondEncoder,
-    layers: Vec<DecoderLayer>,
+    layers: Vec<DecoderBlock>,
     ln_f: LayerNorm,
     head: Linear,
     tgt_mask: Option<Tensor>,
@@ -266,12 +185,23 @@ impl TransformerNet {
         } else {
             CondEncoder::Layers(
                 (0..config.n_cond_layers)
-                    .map(|i| EncoderLayer::new(&mut pb.sub(format!("encoder.layers.{i}")), config))
+                    .map(|i| {
+                        EncoderBlock::new(
+                            &mut pb.sub(format!("encoder.layers.{i}")),
+                            config.block(),
+                        )
+                    })
                     .collect::<Result<_>>()?,
             )
         };
         let layers = (0..config.n_layer)
-            .map(|i| DecoderLayer::new(&mut pb.sub(format!("decoder.layers.{i}")), config))
+            .map(|i| {
+                DecoderBlock::new(
+                    &mut pb.sub(format!("decoder.layers.{i}")),
+                    config.block(),
+                    false,
+                )
+            })
             .collect::<Result<_>>()?;
         let ln_f = LayerNorm::new(&mut pb.sub("ln_f"), d)?;
         let head = Linear::gpt(&mut pb.sub("head"), d, shape.action_dim)?;

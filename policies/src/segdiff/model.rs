@@ -75,13 +75,7 @@ pub fn train_segdiff(
     cfg: &SegDiffConfig,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<(SegDiffModel, ReconValues)> {
-    let TrainData {
-        episodes,
-        task,
-        obs_layout,
-        dataset_hash,
-        device,
-    } = *data;
+    let (episodes, device) = (data.episodes, data.device);
     cfg.validate()?;
     let samples = build_segdiff_samples(
         episodes,
@@ -89,7 +83,7 @@ pub fn train_segdiff(
         cfg.interp_len,
         cfg.interpolation,
         &cfg.keypose,
-        obs_layout,
+        data.obs_layout,
     )
     .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))?;
     let mut last_loss = f32::NAN;
@@ -122,12 +116,12 @@ pub fn train_segdiff(
     );
     let meta = SegDiffMeta {
         policy: POLICY_NAME.to_string(),
-        task: task.to_string(),
+        task: data.task.to_string(),
         config: cfg.clone(),
         model: model.spec.clone(),
         recon,
-        obs_layout: obs_layout.clone(),
-        dataset_hash: dataset_hash.to_string(),
+        obs_layout: data.obs_layout.clone(),
+        dataset_hash: data.dataset_hash.to_string(),
         train_samples: samples.n,
         final_loss: last_loss,
     };
