@@ -34,20 +34,23 @@ demo: release
 fmt-check:
 	$(CARGO) fmt --all -- --check
 
-clippy: setup
-	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	$(CARGO) clippy -p segbench-envs -p segbench-tests --features python --all-targets -- -D warnings
+# One profile and one feature set for clippy, tests and docs: release (what `make regress`
+# and `make demo` build anyway, and the end-to-end training tests run at full optimisation)
+# with the Python bridge on (its tests need the venv `make setup` installs). Clippy and
+# rustdoc then share one checked dependency tree, tests and the binary one built tree, and
+# build scripts and proc-macros are compiled once for all of them.
+TEST_FEATURES ?= --features segbench-tests/python
 
-# Tests run in the release profile: it is the profile `make regress` and `make demo` build
-# anyway, so CI compiles the dependency tree once instead of twice, and the end-to-end
-# training tests run at full optimisation.
+clippy: setup
+	$(CARGO) clippy --release --workspace --all-targets $(TEST_FEATURES) -- -D warnings
+	# The bridge's feature-off paths (a build without `python` must still be clean).
+	$(CARGO) clippy --release -p segbench-envs --all-targets -- -D warnings
+
 unit: setup
-	$(CARGO) test --release --workspace --no-fail-fast
-	$(CARGO) test --release -p segbench-envs --features python --test python_envs
-	$(CARGO) test --release -p segbench-tests --features python --test robomimic_import --test robosuite_lift
+	$(CARGO) test --release --workspace $(TEST_FEATURES) --no-fail-fast
 
 doc: setup
-	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --workspace --no-deps $(TEST_FEATURES)
 
 test: fmt-check clippy unit doc
 
@@ -63,7 +66,8 @@ REGRESS_SWEEP ?= configs/sweeps/quick.toml
 REGRESS_REF ?= results/reference/quick.csv
 REGRESS_JOBS ?= 2
 .PHONY: regress regress-update
-regress: release
+# NO_BUILD=1 runs the binary already in target/release (CI: the one `make test` built).
+regress: $(if $(NO_BUILD),,release)
 	$(SEGBENCH) regress --sweep $(REGRESS_SWEEP) --reference $(REGRESS_REF) --jobs $(REGRESS_JOBS)
 
 regress-update: release

@@ -320,13 +320,16 @@ impl std::fmt::Debug for PolicyEntry {
     }
 }
 
+/// A named profile of a training config: its name and its constructor.
+pub type Profile<C> = (&'static str, fn() -> C);
+
 /// A policy's training config as the registry resolves it: a named profile, then a TOML
 /// file, then dotted overrides, then the run's seed, then the config's own checks.
 pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
     /// The inference settings the config carries (stored in checkpoints).
     type Inference: InferenceOverrides;
     /// The named profiles, `(name, constructor)`, in the order an error lists them.
-    const PROFILES: &'static [(&'static str, fn() -> Self)];
+    const PROFILES: &'static [Profile<Self>];
     /// The seed of weight initialisation and every training draw.
     fn seed_mut(&mut self) -> &mut u64;
     /// Checks the config's invariants.

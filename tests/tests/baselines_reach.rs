@@ -2,11 +2,12 @@
 //! the quick Diffusion Policy (w/o TE, its profile default), DP+AWE (DP on demos relabelled
 //! with AWE waypoints, issue 13), the quick ACT-style policy, plain BC and Chain-of-Action
 //! (issue 14) on them, evaluate
-//! each on held-out seeds (100000 + i) and require >= 80% success (issue #4). One test
-//! function so the demos are collected once and the trainings run back to back instead of
-//! competing for CI's two cores.
+//! each on held-out seeds (100000 + i) and require >= 80% success (issue #4). The demos are
+//! collected once per test binary; one test per policy, so the harness trains two at a time
+//! on CI's two cores (each training is single-threaded).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use segbench::cmd::collect::collect;
 use segbench::cmd::eval::{eval, EvalJob};
@@ -51,31 +52,59 @@ fn success(model: &Path, json: &Path) -> f64 {
     info.aggregated.success_rate
 }
 
-#[test]
-fn quick_baselines_solve_reach_target() {
-    let dir = tempfile::tempdir().unwrap();
-    let demos = dir.path().join("reach.hdf5");
-    let report = collect("reach_target", 50, &demos, false).unwrap();
-    assert_eq!(report.kept, 50);
-    assert!(report.seeds.iter().all(|&s| s < 100_000));
+/// The 50 expert demos of reach_target, collected once per test binary and shared by the
+/// per-policy tests (which the test harness runs two at a time on CI's two cores). They
+/// live in cargo's per-target scratch folder (`CARGO_TARGET_TMPDIR`), one file per process.
+fn demos() -> &'static Path {
+    static DEMOS: OnceLock<PathBuf> = OnceLock::new();
+    DEMOS.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+        let demos = dir.join(format!("baselines_reach-{}.hdf5", std::process::id()));
+        let report = collect("reach_target", 50, &demos, false).unwrap();
+        assert_eq!(report.kept, 50);
+        assert!(report.seeds.iter().all(|&s| s < 100_000));
+        demos
+    })
+}
 
-    for (policy, profile) in [
-        ("dp", "quick"),
-        ("dp", "quick_awe"),
-        ("act", "quick"),
-        ("bc", "quick"),
-        ("coa", "quick"),
-    ] {
-        let out = dir.path().join(format!("{policy}-{profile}"));
-        let losses = train_quick(policy, profile, &demos, &out);
-        assert!(
-            losses.last().unwrap() < &(0.5 * losses[0]),
-            "{policy} {profile}: training loss did not fall: {losses:?}"
-        );
-        let rate = success(&out, &out.join("eval.json"));
-        assert!(
-            rate >= 0.8,
-            "{policy} {profile} on reach_target: success {rate} < 0.8"
-        );
-    }
+/// Trains `policy` at `profile` on the shared demos, requires the loss to fall and >= 80%
+/// held-out success.
+fn solves_reach(policy: &str, profile: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join(format!("{policy}-{profile}"));
+    let losses = train_quick(policy, profile, demos(), &out);
+    assert!(
+        losses.last().unwrap() < &(0.5 * losses[0]),
+        "{policy} {profile}: training loss did not fall: {losses:?}"
+    );
+    let rate = success(&out, &out.join("eval.json"));
+    assert!(
+        rate >= 0.8,
+        "{policy} {profile} on reach_target: success {rate} < 0.8"
+    );
+}
+
+#[test]
+fn quick_dp_solves_reach_target() {
+    solves_reach("dp", "quick");
+}
+
+#[test]
+fn quick_dp_awe_solves_reach_target() {
+    solves_reach("dp", "quick_awe");
+}
+
+#[test]
+fn quick_act_solves_reach_target() {
+    solves_reach("act", "quick");
+}
+
+#[test]
+fn quick_bc_solves_reach_target() {
+    solves_reach("bc", "quick");
+}
+
+#[test]
+fn quick_coa_solves_reach_target() {
+    solves_reach("coa", "quick");
 }

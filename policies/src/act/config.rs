@@ -10,8 +10,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::api::{InferenceOverrides, RegistryConfig};
-use crate::common::error::{EngineError, Result};
+use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::common::checks;
+use crate::common::error::Result;
 use crate::common::optim::{LrScheduleKind, OptimConfig};
 use crate::cond_model::NormConfig;
 use crate::nets::blocks::BlockDims;
@@ -66,35 +67,16 @@ impl ActNetConfig {
 
     /// Checks the sizes, naming the bad one.
     pub fn validate(&self) -> Result<()> {
-        if self.hidden_dim == 0 {
-            return Err(EngineError::invalid("net.hidden_dim", 0, "1 or more"));
-        }
-        if self.n_head == 0 || self.hidden_dim % self.n_head != 0 {
-            return Err(EngineError::invalid(
-                "net.n_head",
-                self.n_head,
-                format!("a positive divisor of hidden_dim ({})", self.hidden_dim),
-            ));
-        }
-        for (name, v) in [
-            ("net.ff_dim", self.ff_dim),
-            ("net.cvae_layers", self.cvae_layers),
-            ("net.enc_layers", self.enc_layers),
-            ("net.dec_layers", self.dec_layers),
-            ("net.latent_dim", self.latent_dim),
-        ] {
-            if v == 0 {
-                return Err(EngineError::invalid(name, 0, "1 or more"));
-            }
-        }
-        if !(0.0..1.0).contains(&self.dropout) {
-            return Err(EngineError::invalid(
-                "net.dropout",
-                self.dropout,
-                "0 <= p < 1",
-            ));
-        }
-        Ok(())
+        checks::at_least_one(&[("net.hidden_dim", self.hidden_dim as u64)])?;
+        checks::head_divides("net.n_head", self.n_head, "hidden_dim", self.hidden_dim)?;
+        checks::at_least_one(&[
+            ("net.ff_dim", self.ff_dim as u64),
+            ("net.cvae_layers", self.cvae_layers as u64),
+            ("net.enc_layers", self.enc_layers as u64),
+            ("net.dec_layers", self.dec_layers as u64),
+            ("net.latent_dim", self.latent_dim as u64),
+        ])?;
+        checks::probability("net.dropout", self.dropout)
     }
 }
 
@@ -129,21 +111,8 @@ impl Default for ActInference {
 impl ActInference {
     /// Checks ranges against the chunk size.
     pub fn validate(&self, chunk_size: usize) -> Result<()> {
-        if !self.ensemble_m.is_finite() {
-            return Err(EngineError::invalid(
-                "ensemble_m",
-                self.ensemble_m,
-                "a finite number",
-            ));
-        }
-        if self.n_action_steps == 0 || self.n_action_steps > chunk_size {
-            return Err(EngineError::invalid(
-                "n_action_steps",
-                self.n_action_steps,
-                format!("1 ..= {chunk_size} (chunk_size)"),
-            ));
-        }
-        Ok(())
+        checks::finite("ensemble_m", self.ensemble_m)?;
+        checks::steps_per_chunk("n_action_steps", self.n_action_steps, chunk_size)
     }
 }
 
@@ -230,22 +199,12 @@ impl ActConfig {
 
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
-        if self.chunk_size == 0 {
-            return Err(EngineError::invalid("chunk_size", 0, "1 or more"));
-        }
-        if !(self.kl_weight >= 0.0 && self.kl_weight.is_finite()) {
-            return Err(EngineError::invalid(
-                "kl_weight",
-                self.kl_weight,
-                "a finite number >= 0",
-            ));
-        }
-        if self.batch_size == 0 {
-            return Err(EngineError::invalid("batch_size", 0, "1 or more"));
-        }
-        if self.train_steps == 0 {
-            return Err(EngineError::invalid("train_steps", 0, "1 or more"));
-        }
+        checks::at_least_one(&[
+            ("chunk_size", self.chunk_size as u64),
+            ("batch_size", self.batch_size as u64),
+            ("train_steps", self.train_steps),
+        ])?;
+        checks::non_negative("kl_weight", self.kl_weight)?;
         self.net.validate()?;
         self.optim.validate()?;
         self.inference.validate(self.chunk_size)
@@ -254,8 +213,7 @@ impl ActConfig {
 
 impl RegistryConfig for ActConfig {
     type Inference = ActInference;
-    const PROFILES: &'static [(&'static str, fn() -> Self)] =
-        &[("quick", Self::quick), ("paper", Self::paper)];
+    const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.seed
     }
@@ -272,14 +230,7 @@ impl RegistryConfig for ActConfig {
 
 impl InferenceOverrides for ActInference {
     fn check(&self) -> Result<()> {
-        if !self.ensemble_m.is_finite() {
-            return Err(EngineError::invalid(
-                "ensemble_m",
-                self.ensemble_m,
-                "a finite number",
-            ));
-        }
-        Ok(())
+        checks::finite("ensemble_m", self.ensemble_m)
     }
 }
 

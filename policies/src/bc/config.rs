@@ -4,7 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::api::{InferenceOverrides, RegistryConfig};
+use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::NormConfig;
 use crate::common::optim::{LrScheduleKind, OptimConfig};
@@ -28,14 +29,7 @@ impl Default for BcInference {
 impl BcInference {
     /// Checks ranges against the chunk size, naming the bad value.
     pub fn validate(&self, chunk_size: usize) -> Result<()> {
-        if self.n_action_steps == 0 || self.n_action_steps > chunk_size {
-            return Err(EngineError::invalid(
-                "n_action_steps",
-                self.n_action_steps,
-                format!("1 ..= {chunk_size} (chunk_size)"),
-            ));
-        }
-        Ok(())
+        checks::steps_per_chunk("n_action_steps", self.n_action_steps, chunk_size)
     }
 }
 
@@ -108,24 +102,18 @@ impl BcConfig {
 
     /// Checks every field, naming the bad one.
     pub fn validate(&self) -> Result<()> {
-        for (name, v) in [
-            ("n_obs_steps", self.n_obs_steps),
-            ("chunk_size", self.chunk_size),
-            ("batch_size", self.batch_size),
-        ] {
-            if v == 0 {
-                return Err(EngineError::invalid(name, 0, "1 or more"));
-            }
-        }
+        checks::at_least_one(&[
+            ("n_obs_steps", self.n_obs_steps as u64),
+            ("chunk_size", self.chunk_size as u64),
+            ("batch_size", self.batch_size as u64),
+            ("train_steps", self.train_steps),
+        ])?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return Err(EngineError::invalid(
                 "hidden",
                 format!("{:?}", self.hidden),
                 "a non-empty list of positive widths",
             ));
-        }
-        if self.train_steps == 0 {
-            return Err(EngineError::invalid("train_steps", 0, "1 or more"));
         }
         self.optim.validate()?;
         self.inference.validate(self.chunk_size)
@@ -134,8 +122,7 @@ impl BcConfig {
 
 impl RegistryConfig for BcConfig {
     type Inference = BcInference;
-    const PROFILES: &'static [(&'static str, fn() -> Self)] =
-        &[("quick", Self::quick), ("paper", Self::paper)];
+    const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.seed
     }

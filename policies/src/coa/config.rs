@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::traj::KeyposeConfig;
 
-use crate::api::{InferenceOverrides, RegistryConfig};
+use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::{LrScheduleKind, OptimConfig};
 use crate::cond_model::NormConfig;
@@ -73,31 +74,14 @@ impl CoaNetConfig {
                 "an even number >= 4",
             ));
         }
-        if self.n_head == 0 || self.hidden_dim % self.n_head != 0 {
-            return Err(EngineError::invalid(
-                "net.n_head",
-                self.n_head,
-                format!("a positive divisor of hidden_dim ({})", self.hidden_dim),
-            ));
-        }
-        for (name, v) in [
-            ("net.ff_dim", self.ff_dim),
-            ("net.enc_layers", self.enc_layers),
-            ("net.dec_layers", self.dec_layers),
-            ("net.mtp_heads", self.mtp_heads),
-        ] {
-            if v == 0 {
-                return Err(EngineError::invalid(name, 0, "1 or more"));
-            }
-        }
-        if !(0.0..1.0).contains(&self.dropout) {
-            return Err(EngineError::invalid(
-                "net.dropout",
-                self.dropout,
-                "0 <= p < 1",
-            ));
-        }
-        Ok(())
+        checks::head_divides("net.n_head", self.n_head, "hidden_dim", self.hidden_dim)?;
+        checks::at_least_one(&[
+            ("net.ff_dim", self.ff_dim as u64),
+            ("net.enc_layers", self.enc_layers as u64),
+            ("net.dec_layers", self.dec_layers as u64),
+            ("net.mtp_heads", self.mtp_heads as u64),
+        ])?;
+        checks::probability("net.dropout", self.dropout)
     }
 }
 
@@ -142,27 +126,9 @@ impl Default for CoaInference {
 
 impl InferenceOverrides for CoaInference {
     fn check(&self) -> Result<()> {
-        if !(self.stop_threshold.is_finite() && self.stop_threshold >= 0.0) {
-            return Err(EngineError::invalid(
-                "stop_threshold",
-                self.stop_threshold,
-                "a finite number >= 0",
-            ));
-        }
-        if !self.ensemble_gain.is_finite() {
-            return Err(EngineError::invalid(
-                "ensemble_gain",
-                self.ensemble_gain,
-                "a finite number",
-            ));
-        }
-        if !(self.min_progress.is_finite() && self.min_progress >= 0.0) {
-            return Err(EngineError::invalid(
-                "min_progress",
-                self.min_progress,
-                "a finite number >= 0",
-            ));
-        }
+        checks::non_negative("stop_threshold", self.stop_threshold)?;
+        checks::finite("ensemble_gain", self.ensemble_gain)?;
+        checks::non_negative("min_progress", self.min_progress)?;
         Ok(())
     }
 }
@@ -271,19 +237,11 @@ impl CoaConfig {
                 "0 (from the data) or 2 or more",
             ));
         }
-        if !(self.latent_weight >= 0.0 && self.latent_weight.is_finite()) {
-            return Err(EngineError::invalid(
-                "latent_weight",
-                self.latent_weight,
-                "a finite number >= 0",
-            ));
-        }
-        if self.batch_size == 0 {
-            return Err(EngineError::invalid("batch_size", 0, "1 or more"));
-        }
-        if self.train_steps == 0 {
-            return Err(EngineError::invalid("train_steps", 0, "1 or more"));
-        }
+        checks::non_negative("latent_weight", self.latent_weight)?;
+        checks::at_least_one(&[
+            ("batch_size", self.batch_size as u64),
+            ("train_steps", self.train_steps),
+        ])?;
         self.net.validate()?;
         self.optim.validate()?;
         self.inference.check()
@@ -292,8 +250,7 @@ impl CoaConfig {
 
 impl RegistryConfig for CoaConfig {
     type Inference = CoaInference;
-    const PROFILES: &'static [(&'static str, fn() -> Self)] =
-        &[("quick", Self::quick), ("paper", Self::paper)];
+    const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.seed
     }

@@ -6,6 +6,7 @@
 //! ensembler and the chunk executor; and the minibatch loop pieces every trainer shares.
 
 pub mod checkpoint;
+pub mod checks;
 pub mod chunk_exec;
 pub mod device;
 pub mod ema;

@@ -16,7 +16,8 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::traj::AweConfig;
 
-use crate::api::{InferenceOverrides, RegistryConfig};
+use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::OptimConfig;
 use crate::cond_model::NormConfig;
@@ -70,13 +71,7 @@ impl DpInference {
                 format!("1 ..= {max_exec} (horizon {horizon} - n_obs_steps {n_obs_steps} + 1)"),
             ));
         }
-        if !self.ensemble_m.is_finite() {
-            return Err(EngineError::invalid(
-                "ensemble_m",
-                self.ensemble_m,
-                "a finite number",
-            ));
-        }
+        checks::finite("ensemble_m", self.ensemble_m)?;
         if self.sampling_steps == 0 || self.sampling_steps > train_steps {
             return Err(EngineError::invalid(
                 "sampling_steps",
@@ -270,7 +265,7 @@ impl DpConfig {
 
 impl RegistryConfig for DpConfig {
     type Inference = DpInference;
-    const PROFILES: &'static [(&'static str, fn() -> Self)] = &[
+    const PROFILES: &'static [Profile<Self>] = &[
         ("quick", Self::quick),
         ("paper", Self::paper),
         ("paper_robomimic", Self::paper_robomimic),
@@ -295,13 +290,7 @@ impl RegistryConfig for DpConfig {
 
 impl InferenceOverrides for DpInference {
     fn check(&self) -> Result<()> {
-        if !self.ensemble_m.is_finite() {
-            return Err(EngineError::invalid(
-                "ensemble_m",
-                self.ensemble_m,
-                "a finite number",
-            ));
-        }
+        checks::finite("ensemble_m", self.ensemble_m)?;
         Ok(())
     }
 }

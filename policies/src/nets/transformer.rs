@@ -19,6 +19,7 @@
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
+use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::params::{Init, ParamBuilder};
 use crate::nets::blocks::{BlockDims, DecoderBlock, EncoderBlock};
@@ -102,32 +103,13 @@ impl TransformerConfig {
                 "an even number >= 4",
             ));
         }
-        if self.n_head == 0 || self.n_emb % self.n_head != 0 {
-            return Err(EngineError::invalid(
-                "transformer.n_head",
-                self.n_head,
-                format!("a positive divisor of n_emb ({})", self.n_emb),
-            ));
-        }
-        if self.n_layer == 0 {
-            return Err(EngineError::invalid("transformer.n_layer", 0, "1 or more"));
-        }
-        if self.ff_dim == 0 {
-            return Err(EngineError::invalid("transformer.ff_dim", 0, "1 or more"));
-        }
-        for (name, p) in [
-            ("p_drop_emb", self.p_drop_emb),
-            ("p_drop_attn", self.p_drop_attn),
-        ] {
-            if !(0.0..1.0).contains(&p) {
-                return Err(EngineError::invalid(
-                    format!("transformer.{name}"),
-                    p,
-                    "0 <= p < 1",
-                ));
-            }
-        }
-        Ok(())
+        checks::head_divides("transformer.n_head", self.n_head, "n_emb", self.n_emb)?;
+        checks::at_least_one(&[
+            ("transformer.n_layer", self.n_layer as u64),
+            ("transformer.ff_dim", self.ff_dim as u64),
+        ])?;
+        checks::probability("transformer.p_drop_emb", self.p_drop_emb)?;
+        checks::probability("transformer.p_drop_attn", self.p_drop_attn)
     }
 }
 

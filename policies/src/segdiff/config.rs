@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::traj::{Interpolation, KeyposeConfig};
 
-use crate::api::{InferenceOverrides, RegistryConfig};
+use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::OptimConfig;
 use crate::cond_model::NormConfig;
@@ -345,21 +346,17 @@ impl SegDiffConfig {
 
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
-        if self.n_obs_steps == 0 {
-            return Err(EngineError::invalid("n_obs_steps", 0, "1 or more"));
-        }
+        checks::at_least_one(&[
+            ("n_obs_steps", self.n_obs_steps as u64),
+            ("batch_size", self.batch_size as u64),
+            ("train_steps", self.train_steps),
+        ])?;
         if self.interp_len < 2 {
             return Err(EngineError::invalid(
                 "interp_len",
                 self.interp_len,
                 "2 or more",
             ));
-        }
-        if self.batch_size == 0 {
-            return Err(EngineError::invalid("batch_size", 0, "1 or more"));
-        }
-        if self.train_steps == 0 {
-            return Err(EngineError::invalid("train_steps", 0, "1 or more"));
         }
         self.keypose
             .validate()
@@ -374,8 +371,7 @@ impl SegDiffConfig {
 
 impl RegistryConfig for SegDiffConfig {
     type Inference = SegDiffInference;
-    const PROFILES: &'static [(&'static str, fn() -> Self)] =
-        &[("quick", Self::quick), ("paper", Self::paper)];
+    const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.train.seed
     }
