@@ -46,7 +46,7 @@ impl SlotState for Slot {
     }
 }
 
-/// The ACT-style policy (implements [`Policy`]).
+/// The ACT-style policy (implements [`segbench_core::Policy`]).
 #[derive(Debug)]
 pub struct ActPolicy {
     model: ActModel,

@@ -31,7 +31,7 @@ impl SlotState for Slot {
     }
 }
 
-/// The BC policy (implements [`Policy`]).
+/// The BC policy (implements [`segbench_core::Policy`]).
 #[derive(Debug)]
 pub struct BcPolicy {
     model: BcModel,

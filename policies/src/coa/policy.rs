@@ -40,7 +40,7 @@ impl SlotState for Slot {
     }
 }
 
-/// The CoA policy (implements [`Policy`]).
+/// The CoA policy (implements [`segbench_core::Policy`]).
 #[derive(Debug)]
 pub struct CoaPolicy {
     model: CoaModel,

@@ -59,7 +59,7 @@ impl SlotState for Slot {
     }
 }
 
-/// The Diffusion Policy (implements [`Policy`]).
+/// The Diffusion Policy (implements [`segbench_core::Policy`]).
 #[derive(Debug)]
 pub struct DpPolicy {
     model: DpModel,

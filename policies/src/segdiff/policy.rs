@@ -87,7 +87,7 @@ struct Hold {
 /// stopped by a grasped object short of the commanded closure.
 const GRIPPER_SETTLED: f32 = 0.01;
 
-/// The SegDiff policy (implements [`Policy`]).
+/// The SegDiff policy (implements [`segbench_core::Policy`]).
 #[derive(Debug)]
 pub struct SegDiffPolicy {
     model: SegDiffModel,

@@ -12,7 +12,7 @@
 //! so about 2.5 minutes on an idle core; 9 minutes were measured with 5+ other busy
 //! processes sharing the 2 cores.
 //!
-//! Run: `cargo test -p segbench-tests --features python --test robosuite_lift`.
+//! Run: `cargo test --release -p segbench-tests --features python --test e2e -- robosuite_lift`.
 
 #![cfg(feature = "python")]
 

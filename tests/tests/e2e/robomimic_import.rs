@@ -11,7 +11,7 @@
 //! absolute-input variant (`control_delta: false`) checks the hand-to-grip-site offset, and a
 //! short training run checks that `segbench train` takes the file as it is.
 //!
-//! Run: `cargo test -p segbench-tests --features python --test robomimic_import`.
+//! Run: `cargo test --release -p segbench-tests --features python --test e2e -- robomimic_import`.
 
 #![cfg(feature = "python")]
 
