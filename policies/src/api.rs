@@ -15,7 +15,9 @@ use serde::Serialize;
 
 use segbench_core::{ObsLayout, Policy};
 
+use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
+use crate::common::params::ParamStore;
 use crate::samples::TrainEpisode;
 
 /// Progress of a training run (for bars and learning curves).
@@ -207,10 +209,27 @@ pub trait RegisteredModel: Sized {
         cfg: &Self::Config,
         progress: &mut dyn FnMut(TrainProgress),
     ) -> Result<Trained<Self>>;
+    /// Registry name, also the checkpoint sidecar's `policy` field.
+    const NAME: &'static str;
+    /// The checkpoint sidecar's metadata (everything but the weights).
+    type Meta: Serialize + DeserializeOwned;
+    /// Checks loaded sidecar metadata and builds the network it describes (weights freshly
+    /// initialised; [`load`](Self::load) then overwrites them).
+    fn from_meta(meta: Self::Meta, device: &Device) -> Result<Self>;
+    /// What a checkpoint stores: the sidecar metadata and the weights.
+    fn checkpoint_parts(&self) -> (&Self::Meta, &ParamStore);
     /// Saves weights and sidecar atomically at `weights`.
-    fn save(&self, weights: &Path) -> Result<()>;
-    /// Loads a checkpoint; one of another policy is an error naming it.
-    fn load(weights: &Path, device: &Device) -> Result<Self>;
+    fn save(&self, weights: &Path) -> Result<()> {
+        let (meta, params) = self.checkpoint_parts();
+        save_checkpoint(weights, params, meta)
+    }
+    /// Loads a checkpoint: the typed sidecar (one of another policy is an error naming it),
+    /// the model built from it, then the weights, checked against both.
+    fn load(weights: &Path, device: &Device) -> Result<Self> {
+        let model = Self::from_meta(load_sidecar(weights, Self::NAME)?, device)?;
+        load_checkpoint(weights, model.checkpoint_parts().1)?;
+        Ok(model)
+    }
     /// Sample and parameter counts and the `train_info.json` summary.
     fn card(&self) -> ModelCard;
     /// The resolved config the model was trained with (it holds the stored inference).

@@ -2,8 +2,6 @@
 //! KL` on chunks of `chunk_size` actions), prediction with z = 0, checkpoint save / load, and
 //! its [`RegisteredModel`] implementation.
 
-use std::path::Path;
-
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -16,7 +14,6 @@ use crate::act::net::{kl_divergence, ActNet, ActTokens};
 use crate::act::policy::ActPolicy;
 use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
 use crate::codec::{encode_all, ENC_DIM};
-use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::optim::Optimizer;
@@ -215,6 +212,8 @@ pub fn train_act(
 }
 
 impl RegisteredModel for ActModel {
+    const NAME: &'static str = POLICY_NAME;
+    type Meta = ActMeta;
     type Config = ActConfig;
     type Runtime = ActPolicy;
 
@@ -226,18 +225,15 @@ impl RegisteredModel for ActModel {
         train_act(data, cfg, progress).map(Trained::from)
     }
 
-    fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.params, &self.meta)
-    }
-
-    fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: ActMeta = load_sidecar(weights, POLICY_NAME)?;
+    fn from_meta(meta: ActMeta, device: &Device) -> Result<Self> {
         meta.config.validate()?;
         meta.obs_norm.validate()?;
         meta.act_norm.validate()?;
-        let model = Self::build(meta, device)?;
-        load_checkpoint(weights, &model.params)?;
-        Ok(model)
+        Self::build(meta, device)
+    }
+
+    fn checkpoint_parts(&self) -> (&ActMeta, &ParamStore) {
+        (&self.meta, &self.params)
     }
 
     fn card(&self) -> ModelCard {

@@ -2,8 +2,6 @@
 //! mean-squared-error training loop on normalised (history, chunk) pairs, prediction,
 //! checkpoint save / load and its [`RegisteredModel`] implementation.
 
-use std::path::Path;
-
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -15,7 +13,6 @@ use crate::api::{ModelCard, RegisteredModel, TrainData, TrainProgress, Trained};
 use crate::bc::config::{BcConfig, BcInference};
 use crate::bc::policy::BcPolicy;
 use crate::codec::{encode_all, ENC_DIM};
-use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::{fit_normalizer, MinMaxNormalizer};
 use crate::common::optim::Optimizer;
@@ -182,6 +179,8 @@ pub fn train_bc(
 }
 
 impl RegisteredModel for BcModel {
+    const NAME: &'static str = POLICY_NAME;
+    type Meta = BcMeta;
     type Config = BcConfig;
     type Runtime = BcPolicy;
 
@@ -193,29 +192,22 @@ impl RegisteredModel for BcModel {
         train_bc(data, cfg, progress).map(Trained::from)
     }
 
-    fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.params, &self.meta)
-    }
-
-    fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: BcMeta = load_sidecar(weights, POLICY_NAME)?;
+    fn from_meta(meta: BcMeta, device: &Device) -> Result<Self> {
         meta.config.validate()?;
         meta.obs_norm.validate()?;
         meta.act_norm.validate()?;
         if meta.obs_norm.dim() != meta.obs_dim || meta.act_norm.dim() != ENC_DIM {
-            return Err(EngineError::Checkpoint {
-                path: weights.to_path_buf(),
-                message: format!(
-                    "normalizer widths {} / {} do not match obs_dim {} / {ENC_DIM}",
-                    meta.obs_norm.dim(),
-                    meta.act_norm.dim(),
-                    meta.obs_dim
-                ),
-            });
+            return Err(EngineError::invalid(
+                "checkpoint normalizer widths (obs / action)",
+                format!("{} / {}", meta.obs_norm.dim(), meta.act_norm.dim()),
+                format!("obs_dim / {ENC_DIM}: {} / {ENC_DIM}", meta.obs_dim),
+            ));
         }
-        let model = Self::build(meta, device)?;
-        load_checkpoint(weights, &model.params)?;
-        Ok(model)
+        Self::build(meta, device)
+    }
+
+    fn checkpoint_parts(&self) -> (&BcMeta, &ParamStore) {
+        (&self.meta, &self.params)
     }
 
     fn card(&self) -> ModelCard {

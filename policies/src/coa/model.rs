@@ -8,8 +8,6 @@
 //! re-embedded actions, and this term keeps teacher forcing and inference consistent.
 //! Each term is a mean over the unmasked values.
 
-use std::path::Path;
-
 use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -23,7 +21,6 @@ use crate::coa::net::{CoaNet, CoaTokens};
 use crate::coa::policy::CoaPolicy;
 use crate::coa::samples::{build_segments, chain_target, draw, mtp_targets, ProprioMap, Segment};
 use crate::codec::{encode_all, ENC_DIM};
-use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::optim::Optimizer;
@@ -383,6 +380,8 @@ pub fn train_coa(
 }
 
 impl RegisteredModel for CoaModel {
+    const NAME: &'static str = POLICY_NAME;
+    type Meta = CoaMeta;
     type Config = CoaConfig;
     type Runtime = CoaPolicy;
 
@@ -394,18 +393,15 @@ impl RegisteredModel for CoaModel {
         train_coa(data, cfg, progress).map(Trained::from)
     }
 
-    fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.params, &self.meta)
-    }
-
-    fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: CoaMeta = load_sidecar(weights, POLICY_NAME)?;
+    fn from_meta(meta: CoaMeta, device: &Device) -> Result<Self> {
         meta.config.validate()?;
         meta.obs_norm.validate()?;
         meta.act_norm.validate()?;
-        let model = Self::build(meta, device)?;
-        load_checkpoint(weights, &model.params)?;
-        Ok(model)
+        Self::build(meta, device)
+    }
+
+    fn checkpoint_parts(&self) -> (&CoaMeta, &ParamStore) {
+        (&self.meta, &self.params)
     }
 
     fn card(&self) -> ModelCard {

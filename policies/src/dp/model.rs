@@ -2,8 +2,6 @@
 //! the shared DDPM objective ([`CondModel`]), checkpoint save / load, and its
 //! [`RegisteredModel`] implementation (the registry's train / load entries).
 
-use std::path::Path;
-
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
@@ -11,8 +9,8 @@ use segbench_core::traj::{extract_waypoints_for_demo, relabel_to_waypoints, AweC
 use segbench_core::ObsLayout;
 
 use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
-use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
+use crate::common::params::ParamStore;
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
 use crate::dp::config::{DpConfig, DpInference};
 use crate::dp::policy::DpPolicy;
@@ -132,6 +130,8 @@ pub fn relabel_with_awe(
 }
 
 impl RegisteredModel for DpModel {
+    const NAME: &'static str = POLICY_NAME;
+    type Meta = DpMeta;
     type Config = DpConfig;
     type Runtime = DpPolicy;
 
@@ -143,16 +143,14 @@ impl RegisteredModel for DpModel {
         train_dp(data, cfg, progress).map(Trained::from)
     }
 
-    fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.model.params, &self.meta)
-    }
-
-    fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: DpMeta = load_sidecar(weights, POLICY_NAME)?;
+    fn from_meta(meta: DpMeta, device: &Device) -> Result<Self> {
         meta.config.validate()?;
         let model = CondModel::build(meta.model.clone(), device)?;
-        load_checkpoint(weights, &model.params)?;
         Ok(DpModel { meta, model })
+    }
+
+    fn checkpoint_parts(&self) -> (&DpMeta, &ParamStore) {
+        (&self.meta, &self.model.params)
     }
 
     fn card(&self) -> ModelCard {

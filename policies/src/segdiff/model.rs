@@ -7,8 +7,6 @@
 //! file plus a JSON sidecar holding the resolved config, normalizers, statistics, the
 //! observation layout, the task and the dataset hash.
 
-use std::path::Path;
-
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -16,8 +14,8 @@ use segbench_core::ObsLayout;
 
 use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
 use crate::codec::ENC_DIM;
-use crate::common::checkpoint::{load_checkpoint, load_sidecar, save_checkpoint};
 use crate::common::error::{EngineError, Result};
+use crate::common::params::ParamStore;
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
 use crate::samples::SampleSet;
 use crate::segdiff::config::{ReconStats, SegDiffConfig, SegDiffInference};
@@ -174,6 +172,8 @@ pub fn reconstruction_rmse(
 impl SegDiffModel {}
 
 impl RegisteredModel for SegDiffModel {
+    const NAME: &'static str = POLICY_NAME;
+    type Meta = SegDiffMeta;
     type Config = SegDiffConfig;
     type Runtime = SegDiffPolicy;
 
@@ -189,16 +189,14 @@ impl RegisteredModel for SegDiffModel {
         })
     }
 
-    fn save(&self, weights: &Path) -> Result<()> {
-        save_checkpoint(weights, &self.model.params, &self.meta)
-    }
-
-    fn load(weights: &Path, device: &Device) -> Result<Self> {
-        let meta: SegDiffMeta = load_sidecar(weights, POLICY_NAME)?;
+    fn from_meta(meta: SegDiffMeta, device: &Device) -> Result<Self> {
         meta.config.validate()?;
         let model = CondModel::build(meta.model.clone(), device)?;
-        load_checkpoint(weights, &model.params)?;
         Ok(SegDiffModel { meta, model })
+    }
+
+    fn checkpoint_parts(&self) -> (&SegDiffMeta, &ParamStore) {
+        (&self.meta, &self.model.params)
     }
 
     fn card(&self) -> ModelCard {
