@@ -91,14 +91,62 @@ pub fn history_rows(
     obs_dim: usize,
     rows: &mut Vec<f32>,
 ) -> Result<()> {
-    let frames = hist
-        .last_n(n_frames)
-        .map_err(|e| EngineError::invalid("observation history", e, "at least one frame"))?;
-    for f in frames {
+    history_rows_strided(hist, n_frames, 1, obs_dim, rows)
+}
+
+/// [`history_rows`] over every `stride`-th frame counted back from the newest (the frames a
+/// policy saw at its decisions when it holds each action for `stride` control steps, see
+/// [`crate::common::hold`]); frames before the episode start repeat its first frame.
+pub fn history_rows_strided(
+    hist: &ObsHistory,
+    n_frames: usize,
+    stride: usize,
+    obs_dim: usize,
+    rows: &mut Vec<f32>,
+) -> Result<()> {
+    if hist.frames.is_empty() {
+        return Err(EngineError::invalid(
+            "observation history",
+            "empty",
+            "at least one frame",
+        ));
+    }
+    let newest = hist.frames.len() - 1;
+    for back in (0..n_frames).rev() {
+        let idx = newest.saturating_sub(back * stride.max(1));
+        let f = &hist.frames[idx];
         if f.state.len() != obs_dim {
             return Err(EngineError::shape("observation", obs_dim, f.state.len()));
         }
         rows.extend_from_slice(&f.state);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use segbench_core::Observation;
+
+    #[test]
+    fn strided_history_takes_decision_frames_and_pads_with_the_first() {
+        let hist = ObsHistory {
+            frames: (0..6).map(|t| Observation::new(vec![t as f32])).collect(),
+        };
+        let rows = |n, stride| {
+            let mut r = Vec::new();
+            history_rows_strided(&hist, n, stride, 1, &mut r).unwrap();
+            r
+        };
+        assert_eq!(rows(3, 1), vec![3.0, 4.0, 5.0]);
+        assert_eq!(rows(3, 2), vec![1.0, 3.0, 5.0]);
+        assert_eq!(rows(3, 4), vec![0.0, 1.0, 5.0]);
+        let mut plain = Vec::new();
+        history_rows(&hist, 8, 1, &mut plain).unwrap();
+        assert_eq!(plain[..3], [0.0, 0.0, 0.0]);
+        let mut r = Vec::new();
+        assert!(history_rows_strided(&ObsHistory::default(), 2, 2, 1, &mut r).is_err());
+        let err = history_rows(&hist, 1, 3, &mut r).unwrap_err().to_string();
+        assert!(err.contains('3'), "{err}");
+    }
 }

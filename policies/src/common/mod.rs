@@ -12,6 +12,7 @@ pub mod device;
 pub mod ema;
 pub mod ensemble;
 pub mod error;
+pub mod hold;
 pub mod normalizer;
 pub mod optim;
 pub mod params;

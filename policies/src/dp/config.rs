@@ -47,6 +47,38 @@ pub struct DpInference {
     /// DDIM sampling steps SS (`1 ..= K`). Default 50.
     #[serde(alias = "ss")]
     pub sampling_steps: usize,
+    /// Control steps each executed action is held for: the AWE authors' evaluation
+    /// `multiplier` (10 on RoboMimic Lift / Square with waypoint labels, 1 elsewhere; see
+    /// [`crate::common::hold`]). The policy decides every `hold_steps` control steps and
+    /// conditions on the frames of its decisions. `1 ..= 100`; default 1, plain execution
+    /// (and then absent from saved configs, so older content keys stay valid).
+    #[serde(skip_serializing_if = "is_one")]
+    pub hold_steps: usize,
+    /// With `hold_steps > 1`, walk the command from the previous action to the new one
+    /// over the hold (position linearly, orientation by slerp, the gripper at once), as
+    /// robosuite's linear interpolator does under AWE's multiplier; else command the action
+    /// unchanged for the whole hold. Default false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub hold_interpolate: bool,
+}
+
+/// Largest accepted `hold_steps`.
+pub const MAX_HOLD_STEPS: usize = 100;
+
+fn is_one(v: &usize) -> bool {
+    *v == 1
+}
+
+/// Checks `hold_steps` against `1 ..= MAX_HOLD_STEPS`.
+fn check_hold(steps: usize) -> Result<()> {
+    if steps == 0 || steps > MAX_HOLD_STEPS {
+        return Err(EngineError::invalid(
+            "hold_steps",
+            steps,
+            format!("1 ..= {MAX_HOLD_STEPS} (control steps per executed action)"),
+        ));
+    }
+    Ok(())
 }
 
 impl Default for DpInference {
@@ -56,6 +88,8 @@ impl Default for DpInference {
             ensemble_m: 0.0,
             n_action_steps: 8,
             sampling_steps: 50,
+            hold_steps: 1,
+            hold_interpolate: false,
         }
     }
 }
@@ -72,6 +106,7 @@ impl DpInference {
             ));
         }
         checks::finite("ensemble_m", self.ensemble_m)?;
+        check_hold(self.hold_steps)?;
         if self.sampling_steps == 0 || self.sampling_steps > train_steps {
             return Err(EngineError::invalid(
                 "sampling_steps",
@@ -156,6 +191,7 @@ impl DpConfig {
                 ensemble_m: 0.0,
                 n_action_steps: 8,
                 sampling_steps: 50,
+                ..DpInference::default()
             },
         }
     }
@@ -176,6 +212,7 @@ impl DpConfig {
             ensemble_m: 0.0,
             n_action_steps: 8,
             sampling_steps: 100,
+            ..DpInference::default()
         };
         c
     }
@@ -205,6 +242,7 @@ impl DpConfig {
             ensemble_m: 0.0,
             n_action_steps: 8,
             sampling_steps: 10,
+            ..DpInference::default()
         };
         c
     }
@@ -291,7 +329,7 @@ impl RegistryConfig for DpConfig {
 impl InferenceOverrides for DpInference {
     fn check(&self) -> Result<()> {
         checks::finite("ensemble_m", self.ensemble_m)?;
-        Ok(())
+        check_hold(self.hold_steps)
     }
 }
 
@@ -352,5 +390,29 @@ mod tests {
         assert!(ov(&[("te", "maybe")]).is_err());
         let err = ov(&[("n_action_steps", "-1")]).unwrap_err().to_string();
         assert!(err.contains("n_action_steps=-1"), "{err}");
+        let i = ov(&[("hold_steps", "10"), ("hold_interpolate", "true")]).unwrap();
+        assert_eq!((i.hold_steps, i.hold_interpolate), (10, true));
+        for bad in ["0", "101"] {
+            let err = ov(&[("hold_steps", bad)]).unwrap_err().to_string();
+            assert!(
+                err.contains("hold_steps") && err.contains("1 ..= 100"),
+                "{err}"
+            );
+        }
+    }
+
+    #[test]
+    fn default_hold_is_absent_from_saved_configs() {
+        // Content keys hash the serialised config: the default hold must not change them.
+        let plain = toml::to_string(&DpInference::default()).unwrap();
+        assert!(!plain.contains("hold"), "{plain}");
+        let held = DpInference {
+            hold_steps: 10,
+            hold_interpolate: true,
+            ..DpInference::default()
+        };
+        let text = toml::to_string(&held).unwrap();
+        assert!(text.contains("hold_steps = 10") && text.contains("hold_interpolate = true"));
+        assert_eq!(toml::from_str::<DpInference>(&text).unwrap(), held);
     }
 }

@@ -12,6 +12,11 @@
 //!   made for the current step (at most `horizon - n_obs_steps + 1` of them), uniform by
 //!   default (`ensemble_m = 0`), else weighted `exp(-m * i)` with `i = 0` the oldest.
 //!
+//! - With `hold_steps = k > 1` (the AWE authors' `multiplier`, [`crate::common::hold`]) a
+//!   policy step spans k control steps: the slot decides (predicts or advances its queue /
+//!   ensemble) only at the first of them, conditioned on the frames of its decisions, and
+//!   commands the chosen action (or the interpolation toward it) for all k.
+//!
 //! All slots that predict in a step share one batched DDIM pass; a slot's actions depend
 //! only on its own seed and observations.
 
@@ -24,9 +29,10 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::{Action, ObsHistory, Telemetry};
 
 use crate::codec::ENC_DIM;
-use crate::common::chunk_exec::{history_rows, ChunkExecutor};
+use crate::common::chunk_exec::{history_rows_strided, ChunkExecutor};
 use crate::common::ensemble::EnsembleWeights;
 use crate::common::error::Result;
+use crate::common::hold::ActionHold;
 use crate::common::random::randn;
 use crate::common::slots::{slot_policy, SlotState, Slots};
 use crate::dp::config::DpInference;
@@ -37,6 +43,8 @@ struct Slot {
     rng: ChaCha8Rng,
     /// Queued or overlapping predictions.
     exec: ChunkExecutor,
+    /// The action being held (`hold_steps > 1`).
+    hold: ActionHold,
     telemetry: Telemetry,
 }
 
@@ -45,6 +53,7 @@ impl Slot {
         Slot {
             rng: ChaCha8Rng::seed_from_u64(seed),
             exec: ChunkExecutor::new(),
+            hold: ActionHold::default(),
             telemetry: Telemetry::default(),
         }
     }
@@ -95,12 +104,14 @@ impl DpPolicy {
         let te = self.inference.temporal_ensembling;
         let obs_dim = self.model.model.spec.obs_dim;
         let dev = self.model.model.device().clone();
+        let (hold, interp) = (self.inference.hold_steps, self.inference.hold_interpolate);
 
         let mut predict = Vec::new();
         let mut cond_rows = Vec::new();
         for (i, hist) in obs.iter().enumerate() {
-            if self.slots[i].exec.needs_prediction(te) {
-                history_rows(hist, to, obs_dim, &mut cond_rows)?;
+            let slot = &self.slots[i];
+            if !slot.hold.pending(hold) && slot.exec.needs_prediction(te) {
+                history_rows_strided(hist, to, hold, obs_dim, &mut cond_rows)?;
                 predict.push(i);
             }
         }
@@ -144,6 +155,13 @@ impl DpPolicy {
         for (i, slot) in self.slots.iter_mut().enumerate() {
             let predicted = replanned[i];
             let mut t = Telemetry::default();
+            if let Some(a) = slot.hold.next(hold, interp) {
+                t.values.insert("replanned".into(), 0.0);
+                t.values.insert("held".into(), 1.0);
+                slot.telemetry = t;
+                actions.push(a);
+                continue;
+            }
             t.values
                 .insert("replanned".into(), f64::from(u8::from(predicted)));
             if predicted {
@@ -151,8 +169,11 @@ impl DpPolicy {
                 t.values.insert("batch".into(), predict.len() as f64);
             }
             let a = slot.exec.next_action(te, weights, &mut t)?;
+            if hold > 1 {
+                t.values.insert("held".into(), 0.0);
+            }
             slot.telemetry = t;
-            actions.push(a);
+            actions.push(slot.hold.start(a, hold, interp));
         }
         Ok(actions)
     }
@@ -238,6 +259,55 @@ mod tests {
             replans.push(p.telemetry()[0].values["replanned"]);
         }
         assert_eq!(replans, vec![1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn hold_commands_each_planned_action_for_hold_steps() {
+        let mut cfg = DpConfig::quick();
+        cfg.train_steps = 2;
+        cfg.horizon = 6;
+        cfg.inference.n_action_steps = 3;
+        cfg.inference.sampling_steps = 5;
+        let eps = testutil::episodes();
+        // Training is deterministic: each run gets the same weights.
+        let run = |inference: DpInference, steps: usize| {
+            let mut p = DpPolicy::new(model(&cfg), inference).unwrap();
+            p.reset(1, 5).unwrap();
+            (0..steps)
+                .map(|t| {
+                    let a = p.act(&[hist(&eps, t)]).unwrap()[0];
+                    (a, p.telemetry()[0].values["replanned"])
+                })
+                .collect::<Vec<_>>()
+        };
+        let plain = run(cfg.inference.clone(), 3);
+        let held = DpInference {
+            hold_steps: 3,
+            ..cfg.inference.clone()
+        };
+        let got = run(held.clone(), 10);
+        for (t, (a, _)) in got.iter().take(9).enumerate() {
+            assert_eq!(*a, plain[t / 3].0, "step {t}");
+        }
+        let replans: Vec<f64> = got.iter().map(|g| g.1).collect();
+        assert_eq!(replans, [1.0, 0., 0., 0., 0., 0., 0., 0., 0., 1.0]);
+        // Interpolated: the first hold starts at its target, the second walks from it.
+        let interp = run(
+            DpInference {
+                hold_interpolate: true,
+                ..held
+            },
+            6,
+        );
+        assert_eq!(interp[0].0, plain[0].0);
+        let (a0, a1) = (plain[0].0.pos(), plain[1].0.pos());
+        let mid = interp[3].0.pos();
+        for k in 0..3 {
+            let want = a0[k] + (a1[k] - a0[k]) / 3.0;
+            assert!((mid[k] - want).abs() < 1e-5, "{mid:?} vs {want}");
+        }
+        assert_eq!(interp[5].0.pos(), a1);
+        assert_eq!(interp[3].0.gripper(), plain[1].0.gripper());
     }
 
     #[test]
