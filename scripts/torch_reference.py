@@ -5,12 +5,14 @@ segbench writes a JSON spec of the networks it trained (configs, data shapes, to
 parameter counts) and the timing rules; this script rebuilds the same networks in PyTorch
 on the CPU with the same thread count and times
 
-- training: the same loss (DDPM epsilon MSE for SegDiff / DP, L1 + kl_weight * KL for ACT),
+- training: the same loss (DDPM epsilon MSE for SegDiff / DP, L1 + kl_weight * KL for ACT,
+  masked action L1 over every MTP head + latent_weight * latent L1 for CoA),
   AdamW with the same hyperparameters, decay groups, warm-up + cosine schedule and, where
   the spec has it, the EMA update, at the same batch size;
 - inference: one prediction of a control step with the same DDIM loops and step counts
   (SegDiff DTE: invert B buffers with IS steps, then sample [noise; inverted] = 2B rows
-  with SS steps; DP: sample B rows with SS steps; ACT: one decoder pass with z = 0),
+  with SS steps; DP: sample B rows with SS steps; ACT: one decoder pass with z = 0; CoA:
+  encode, then generate the trained chain length with head 0 and latent feedback),
   at every batch size of the spec.
 
 The networks are PyTorch's own building blocks as diffusion_policy and ACT use them
@@ -208,6 +210,81 @@ def main():
             x = self.decoder(self.queries.expand(b, self.k, self.d), m)
             return self.head(self.dec_norm(x))
 
+    class MtpHead(nn.Module):
+        """segbench nets::blocks::DecoderBlock with extra_ff: a decoder layer, then a second
+        pre-norm feed-forward sublayer (norm4, ff2)."""
+
+        def __init__(self, d, heads, ff, p):
+            super().__init__()
+            self.layer = decoder_layer(d, heads, ff, p)
+            self.norm4 = nn.LayerNorm(d)
+            self.ff2 = nn.Sequential(nn.Linear(d, ff), nn.GELU(), nn.Dropout(p), nn.Linear(ff, d))
+            self.drop = nn.Dropout(p)
+
+        def forward(self, x, mem, mask):
+            x = self.layer(x, mem, tgt_mask=mask)
+            return x + self.drop(self.ff2(self.norm4(x)))
+
+    class CoaNet(nn.Module):
+        """segbench coa::net: observation-field tokens plus a proprio token embedded by the
+        action embedding, a pre-norm encoder, a causal decoder over [SOS, E(a)...] with
+        sinusoidal positions, multi-token-prediction heads, a shared LayerNorm and the
+        action head."""
+
+        def __init__(self, net, tokens):
+            super().__init__()
+            d, heads, ff, p = net["hidden_dim"], net["n_head"], net["ff_dim"], net["dropout"]
+            self.d, self.n = d, tokens["chain_len"]
+            self.fields = [(t["start"], t["len"]) for t in tokens["obs_tokens"]]
+            self.obs_proj = nn.ModuleList(nn.Linear(n, d) for (_, n) in self.fields)
+            self.action_embed = nn.Linear(ENC_DIM, d)
+            self.mem_pos = nn.Parameter(torch.randn(1, len(self.fields) + 1, d) * 0.02)
+            self.encoder = nn.TransformerEncoder(
+                encoder_layer(d, heads, ff, p), net["enc_layers"], enable_nested_tensor=False
+            )
+            self.enc_norm = nn.LayerNorm(d)
+            self.sos = nn.Parameter(torch.randn(1, 1, d) * 0.02)
+            self.register_buffer(
+                "query_pos", sinusoidal(torch.arange(self.n, dtype=torch.float32), d)[None]
+            )
+            self.dec = nn.ModuleList(decoder_layer(d, heads, ff, p) for _ in range(net["dec_layers"]))
+            self.heads = nn.ModuleList(MtpHead(d, heads, ff, p) for _ in range(net["mtp_heads"]))
+            self.out_norm = nn.LayerNorm(d)
+            self.action_head = nn.Linear(d, ENC_DIM)
+            self.register_buffer(
+                "causal", torch.triu(torch.full((self.n, self.n), float("-inf")), diagonal=1)
+            )
+
+        def encode(self, obs, prop):
+            mem = [proj(obs[:, s : s + n]).unsqueeze(1) for proj, (s, n) in zip(self.obs_proj, self.fields)]
+            mem.append(self.action_embed(prop).unsqueeze(1))
+            return self.enc_norm(self.encoder(torch.cat(mem, dim=1) + self.mem_pos))
+
+        def decode(self, mem, inputs, n_heads):
+            m = inputs.shape[1]
+            mask = self.causal[:m, :m]
+            x = inputs + self.query_pos[:, :m]
+            for layer in self.dec:
+                x = layer(x, mem, tgt_mask=mask)
+            outs = [h(x, mem, mask) for h in self.heads[:n_heads]]
+            return self.out_norm(torch.stack(outs, dim=2))
+
+        def teacher_forced(self, mem, seq):
+            b = seq.shape[0]
+            inputs = torch.cat([self.sos.expand(b, 1, self.d), self.action_embed(seq[:, :-1])], dim=1)
+            return self.decode(mem, inputs, len(self.heads))
+
+        def chain(self, obs, prop):
+            # Head 0, the latent fed back, the trained length (no stop rule), host copy of
+            # each action as segbench's stop rule reads it.
+            mem = self.encode(obs, prop)
+            seq = self.sos.expand(obs.shape[0], 1, self.d)
+            for step in range(self.n):
+                z = self.decode(mem, seq, 1)[:, -1:, 0]
+                self.action_head(z).tolist()
+                if step + 1 < self.n:
+                    seq = torch.cat([seq, z], dim=1)
+
     class Ddim:
         """segbench diffusion::ddim (diffusers DDIMScheduler / DDIMInverseScheduler)."""
 
@@ -342,6 +419,8 @@ def main():
     def build(case):
         if case["policy"] == "act":
             return ActNet(case["net"], case["tokens"])
+        if case["policy"] == "coa":
+            return CoaNet(case["net"], case["tokens"])
         if case["net"]["kind"] != "transformer":
             raise SystemExit(f"{case['id']}: unsupported net kind {case['net']['kind']}")
         return TransformerForDiffusion(case["net"], case["shape"])
@@ -385,6 +464,38 @@ def main():
                 l1 = (pred - act).abs().mean()
                 kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(-1)).mean()
                 loss = l1 + kl_w * kl
+                loss.item()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                mg = case["optim"].get("max_grad_norm")
+                if mg:
+                    torch.nn.utils.clip_grad_norm_(params, mg)
+                opt.step()
+                sched.step()
+
+        elif case["policy"] == "coa":
+            tok = case["tokens"]
+            d_obs, n, heads = tok["obs_dim"], tok["chain_len"], case["net"]["mtp_heads"]
+            obs_pool = torch.rand(pool, d_obs) * 2 - 1
+            prop_pool = torch.rand(pool, ENC_DIM) * 2 - 1
+            seq_pool = torch.rand(pool, n, ENC_DIM) * 2 - 1
+            tgt_pool = torch.rand(pool, n, heads, ENC_DIM) * 2 - 1
+            # Valid prefixes of random length, as padded segments give.
+            lens = torch.randint(1, n + 1, (pool, 1, 1, 1))
+            pos = torch.arange(n).view(1, n, 1, 1) + torch.arange(heads).view(1, 1, heads, 1)
+            mask_pool = (pos < lens).float()
+            lw = case["latent_weight"]
+            d_model = case["net"]["hidden_dim"]
+
+            def train_step():
+                idx = torch.randint(0, pool, (bs,))
+                obs, prop, seq = obs_pool[idx], prop_pool[idx], seq_pool[idx]
+                tgt, mask = tgt_pool[idx], mask_pool[idx]
+                x = model.teacher_forced(model.encode(obs, prop), seq)
+                valid = mask.sum().clamp(min=1.0)
+                l_act = ((model.action_head(x) - tgt).abs() * mask).sum() / (valid * ENC_DIM)
+                l_lat = ((x - model.action_embed(tgt)).abs() * mask).sum() / (valid * d_model)
+                loss = l_act + lw * l_lat
                 loss.item()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -450,6 +561,13 @@ def main():
 
                         def predict():
                             model.decode(obs, z)
+
+                    elif w["kind"] == "coa_chain":
+                        obs = torch.rand(b, case["tokens"]["obs_dim"]) * 2 - 1
+                        prop = torch.rand(b, ENC_DIM) * 2 - 1
+
+                        def predict():
+                            model.chain(obs, prop)
 
                     elif w["kind"] == "dp_sample":
                         cond = torch.rand(b, c_dim) * 2 - 1

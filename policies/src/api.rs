@@ -179,6 +179,10 @@ pub enum TorchWorkload {
     },
     /// One decoder pass of B observations (z = 0).
     ActDecode,
+    /// CoA: encode B observations, then generate the whole chain (the trained chain
+    /// length, head 0, latent fed back, no stop rule, no KV cache: every step decodes the
+    /// prefix again, as segbench does).
+    CoaChain,
 }
 
 impl TorchWorkload {
@@ -191,6 +195,7 @@ impl TorchWorkload {
             } => format!("segdiff_dte_is{inversion_steps}_ss{sampling_steps}"),
             TorchWorkload::DpSample { sampling_steps } => format!("dp_ss{sampling_steps}"),
             TorchWorkload::ActDecode => "act".into(),
+            TorchWorkload::CoaChain => "coa_chain".into(),
         }
     }
 }

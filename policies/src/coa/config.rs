@@ -94,6 +94,12 @@ pub struct CoaInference {
     /// newest action and p the current position. Default 0.01 (`execute_threshold`).
     #[serde(alias = "execute_threshold")]
     pub stop_threshold: f32,
+    /// Apply the stop rule (default true). False generates every chain to
+    /// `max_chain_len`: fixed-length chains, the ablation without dynamic stopping and the
+    /// setting `segbench bench` times against the PyTorch reference (whose loop has the same
+    /// length then). Absent from saved configs when true.
+    #[serde(skip_serializing_if = "is_true")]
+    pub dynamic_stop: bool,
     /// Longest chain generated; 0 (default) is the longest training segment, the cap the
     /// model was trained for. Larger values are clamped to it.
     #[serde(alias = "chain_cap")]
@@ -116,12 +122,17 @@ impl Default for CoaInference {
     fn default() -> Self {
         CoaInference {
             stop_threshold: 0.01,
+            dynamic_stop: true,
             max_chain_len: 0,
             temporal_ensemble: true,
             ensemble_gain: 0.01,
             min_progress: 0.002,
         }
     }
+}
+
+fn is_true(v: &bool) -> bool {
+    *v
 }
 
 impl InferenceOverrides for CoaInference {

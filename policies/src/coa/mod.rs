@@ -9,6 +9,7 @@
 //! plus a JSON sidecar with `policy = "coa"`. Facts from the authors' code are collected
 //! in `shared/research/baselines.md` section 2.
 
+pub mod bench;
 pub mod config;
 pub mod ensemble;
 pub mod model;
@@ -29,4 +30,5 @@ pub const fn registry_entry() -> PolicyEntry {
         "Chain-of-Action: keyframe-first autoregressive action chains with dynamic stopping \
          and a reverse temporal ensemble",
     )
+    .with_bench(&bench::BENCH)
 }

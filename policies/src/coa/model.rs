@@ -171,13 +171,14 @@ impl CoaModel {
     }
 
     /// Generates one chain per raw observation row: head 0 only, feeding each latent back
-    /// as the next input, keyframe first, until [`should_stop`] fires or `cap` actions
-    /// (at most the trained chain length); returned reversed, current -> keyframe.
+    /// as the next input, keyframe first, until [`should_stop`] fires at `threshold` (never
+    /// with None) or `cap` actions (at most the trained chain length); returned reversed,
+    /// current -> keyframe.
     pub fn predict_chains(
         &self,
         obs_rows: &[f32],
         cap: usize,
-        threshold: f32,
+        threshold: Option<f32>,
     ) -> Result<Vec<Chain>> {
         let (obs, prop) = self.inputs(obs_rows)?;
         let n = obs.dim(0)?;
@@ -198,7 +199,7 @@ impl CoaModel {
             for (r, &row) in active.iter().enumerate() {
                 out[row].extend_from_slice(&acts[r]);
                 let k = &out[row][..3];
-                if should_stop(k, &acts[r], &prop_host[row], threshold) {
+                if threshold.is_some_and(|t| should_stop(k, &acts[r], &prop_host[row], t)) {
                     stops[row] = StopReason::Rule;
                 } else if step + 1 < cap {
                     keep.push(r);

@@ -78,6 +78,13 @@ impl CoaPolicy {
         }
     }
 
+    /// The stop rule's threshold, None with `dynamic_stop = false` (chains run to the cap).
+    pub fn stop_threshold(&self) -> Option<f32> {
+        self.inference
+            .dynamic_stop
+            .then_some(self.inference.stop_threshold)
+    }
+
     fn step_batch(&mut self, obs: &[ObsHistory]) -> Result<Vec<Action>> {
         let obs_dim = self.model.meta.tokens.obs_dim;
         let mut rows = Vec::with_capacity(obs.len() * obs_dim);
@@ -91,9 +98,9 @@ impl CoaPolicy {
             rows.extend_from_slice(&cur.state);
         }
         let t0 = Instant::now();
-        let chains =
-            self.model
-                .predict_chains(&rows, self.chain_cap(), self.inference.stop_threshold)?;
+        let chains = self
+            .model
+            .predict_chains(&rows, self.chain_cap(), self.stop_threshold())?;
         let infer_ms = t0.elapsed().as_secs_f64() * 1e3;
         let width = self.model.meta.tokens.chain_len;
         let inf = self.inference.clone();

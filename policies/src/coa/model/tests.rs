@@ -125,7 +125,7 @@ fn teacher_forced_head_0_reproduces_a_memorised_chain_and_generation_follows_it(
         assert!(err < 0.08, "start {idx}: max error {err}");
     }
     // Free generation from the first frame: keyframe first, ends near the start pose.
-    let chain = &m.predict_chains(&eps[0].obs[0], n, 0.01).unwrap()[0];
+    let chain = &m.predict_chains(&eps[0].obs[0], n, Some(0.01)).unwrap()[0];
     let key = &chain.actions[(chain.len() - 1) * ENC_DIM..];
     let err = (0..3)
         .map(|d| (key[d] - enc[17 * ENC_DIM + d]).abs())
@@ -134,13 +134,19 @@ fn teacher_forced_head_0_reproduces_a_memorised_chain_and_generation_follows_it(
     assert_eq!((chain.len(), chain.stop), (18, StopReason::Cap));
     // From frame 6 the demonstrated chain a_6 ..= a_17 has 12 actions; generation stops by
     // the rule once it is back level with the arm (one step behind a_6 at most).
-    let chain = &m.predict_chains(&eps[0].obs[6], n, 0.01).unwrap()[0];
+    let chain = &m.predict_chains(&eps[0].obs[6], n, Some(0.01)).unwrap()[0];
     assert_eq!(chain.stop, StopReason::Rule);
     assert!(
         (12..=13).contains(&chain.len()),
         "chain of {} actions",
         chain.len()
     );
+    // Without the stop rule the same chain runs to the cap; its keyframe-first prefix is
+    // the stopped chain (the same decoding steps).
+    let full = &m.predict_chains(&eps[0].obs[6], n, None).unwrap()[0];
+    assert_eq!((full.len(), full.stop), (n, StopReason::Cap));
+    let tail = &full.actions[(n - chain.len()) * ENC_DIM..];
+    assert_eq!(tail, &chain.actions[..]);
 }
 
 #[test]
@@ -163,10 +169,10 @@ fn training_is_deterministic_from_the_seed_and_checkpoints_round_trip() {
     assert_eq!(l.meta, a.meta);
     let o = eps[1].obs[3].clone();
     assert_eq!(
-        a.predict_chains(&o, 18, 0.01).unwrap(),
-        l.predict_chains(&o, 18, 0.01).unwrap()
+        a.predict_chains(&o, 18, Some(0.01)).unwrap(),
+        l.predict_chains(&o, 18, Some(0.01)).unwrap()
     );
-    assert!(a.predict_chains(&o[..5], 18, 0.01).is_err());
+    assert!(a.predict_chains(&o[..5], 18, Some(0.01)).is_err());
     // The shared action / proprio space holds both.
     let p = ProprioMap::from_layout(&layout(), 11).unwrap();
     assert_eq!((p.pos, p.quat, p.gripper), (0, 3, Some(7)));
