@@ -127,8 +127,12 @@ fn the_reference_gets_the_trained_networks() {
     assert_eq!(spec["threads"], 1);
     assert_eq!(spec["batches"], serde_json::json!([1, 2]));
     let cases = spec["cases"].as_array().unwrap();
-    assert_eq!(cases.len(), 3);
-    for (s, c) in cases.iter().zip(&bench().cases) {
+    // Every policy with a PyTorch reference (not BC), in registry order.
+    let referenced: Vec<_> = b.cases.iter().filter(|c| c.torch_spec.is_some()).collect();
+    let ids: Vec<&str> = referenced.iter().map(|c| c.id.as_str()).collect();
+    assert_eq!(ids, ["segdiff/quick", "dp/quick", "act/quick", "coa/quick"]);
+    assert_eq!(cases.len(), 4);
+    for (s, c) in cases.iter().zip(referenced) {
         assert_eq!(s["id"], c.id.as_str());
         assert_eq!(s["param_count"], c.params);
         assert_eq!(s["train_batch"], c.train.batch);
@@ -146,6 +150,10 @@ fn the_reference_gets_the_trained_networks() {
     // DP's two variants run the same prediction: one workload.
     assert_eq!(keys(1), ["dp_ss10"]);
     assert_eq!(keys(2), ["act"]);
+    // CoA's dynamic-stop default has no workload; its full-chain variant has one.
+    assert_eq!(keys(3), ["coa_chain"]);
+    assert_eq!(cases[3]["net"]["mtp_heads"], 2);
+    assert!(cases[3]["tokens"]["chain_len"].as_u64().unwrap() >= 2);
     assert_eq!(cases[0]["net"]["kind"], "transformer");
     assert_eq!(
         cases[0]["shape"]["horizon"],
@@ -164,7 +172,7 @@ fn torch_json(b: &PolicyBench, latency_ms: f64, samples_per_s: f64) -> serde_jso
         .filter(|c| c.torch_spec.is_some())
         .map(|c| {
             let mut inference = Vec::new();
-            for r in &c.inference {
+            for r in c.inference.iter().filter(|r| r.workload.is_some()) {
                 let row = serde_json::json!({
                     "workload": r.workload, "batch": r.batch, "stats": stats(latency_ms),
                 });
@@ -198,8 +206,9 @@ fn ratios_come_from_the_given_results() {
     let (lat, sps) = (1e9, 1e12);
     let c = compare(b, &parse(&torch_json(b, lat, sps)));
     assert!(c.warnings.is_empty(), "{:?}", c.warnings);
-    // SegDiff, DP and ACT have a PyTorch reference; policies without one get no ratios.
-    assert_eq!(c.cases.len(), 3);
+    // SegDiff, DP, ACT and CoA have a PyTorch reference; policies without one (BC) get no
+    // ratios, nor do variants without a workload (CoA's dynamic-length default).
+    assert_eq!(c.cases.len(), 4);
     for k in &c.cases {
         assert!(k.params_match);
         let case = b.cases.iter().find(|x| x.id == k.id).unwrap();
@@ -209,8 +218,13 @@ fn ratios_come_from_the_given_results() {
             (1e3 * case.train.batch as f64 / sps) / 2.0 / case.train.batch as f64;
         let ours = case.train.step.cpu_mean_ms / case.train.batch as f64;
         assert!((t.cpu_ratio - torch_cpu_per_sample / ours).abs() <= 1e-9 * t.cpu_ratio.abs());
-        assert_eq!(k.inference.len(), case.inference.len());
-        for (i, r) in k.inference.iter().zip(&case.inference) {
+        let referenced: Vec<_> = case
+            .inference
+            .iter()
+            .filter(|r| r.workload.is_some())
+            .collect();
+        assert_eq!(k.inference.len(), referenced.len());
+        for (i, r) in k.inference.iter().zip(referenced) {
             let p = r.prediction.as_ref().unwrap();
             assert_eq!((i.variant.as_str(), i.batch), (r.variant.as_str(), r.batch));
             assert!((i.ratio - p.mean_ms / lat).abs() <= 1e-9 * i.ratio);
@@ -218,13 +232,13 @@ fn ratios_come_from_the_given_results() {
         }
     }
     let t = targets(&c);
-    assert_eq!(t.len(), 3 + 5, "3 training checks + 5 batch-1 latency rows");
+    assert_eq!(t.len(), 4 + 6, "4 training checks + 6 batch-1 latency rows");
     let missed: Vec<&str> = t
         .iter()
         .filter(|t| !t.met)
         .map(|t| t.what.as_str())
         .collect();
-    assert_eq!(missed.len(), 3, "{missed:?}");
+    assert_eq!(missed.len(), 4, "{missed:?}");
     assert!(missed.iter().all(|m| m.contains("training")), "{missed:?}");
 }
 

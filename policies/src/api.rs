@@ -275,10 +275,11 @@ pub struct ModelCard {
     pub summary: serde_json::Value,
 }
 
-/// The registry line of a policy whose model implements [`RegisteredModel`].
-pub const fn entry<M: RegisteredModel>(name: &'static str, about: &'static str) -> PolicyEntry {
+/// The registry line of a policy whose model implements [`RegisteredModel`]; its name is
+/// [`RegisteredModel::NAME`] (also the checkpoint sidecar's `policy` field), given once.
+pub const fn entry<M: RegisteredModel>(about: &'static str) -> PolicyEntry {
     PolicyEntry {
-        name,
+        name: M::NAME,
         about,
         train: train_entry::<M>,
         load: load_entry::<M>,

@@ -276,9 +276,9 @@ pub struct InferBench {
     pub variant: String,
     /// Variant label.
     pub label: String,
-    /// Workload key (joins with the PyTorch results); the policy's name when it declares
-    /// no PyTorch workload.
-    pub workload: String,
+    /// Workload key (joins with the PyTorch results); None for a variant without a PyTorch
+    /// workload (no ratio; e.g. CoA's dynamic-length chains).
+    pub workload: Option<String>,
     /// Environments in lockstep.
     pub batch: usize,
     /// Every timed `Policy::act` call (one control step of all environments).
@@ -717,10 +717,7 @@ pub fn bench_policies(
                     inference.push(InferBench {
                         variant: v.name.clone(),
                         label: v.label.clone(),
-                        workload: v
-                            .workload
-                            .as_ref()
-                            .map_or_else(|| policy.clone(), Workload::key),
+                        workload: v.workload.as_ref().map(Workload::key),
                         batch: b,
                         control_step: all,
                         prediction: pred,

@@ -245,14 +245,18 @@ pub fn compare(bench: &PolicyBench, torch: &TorchResults) -> Comparison {
         };
         let mut inference = Vec::new();
         for row in &case.inference {
+            // A variant without a PyTorch workload has no ratio by design.
+            let Some(workload) = &row.workload else {
+                continue;
+            };
             let Some(ti) = t
                 .inference
                 .iter()
-                .find(|ti| ti.workload == row.workload && ti.batch == row.batch)
+                .find(|ti| ti.workload == *workload && ti.batch == row.batch)
             else {
                 warnings.push(format!(
-                    "PyTorch results have no {} at batch {} for {}",
-                    row.workload, row.batch, case.id
+                    "PyTorch results have no {workload} at batch {} for {}",
+                    row.batch, case.id
                 ));
                 continue;
             };

@@ -22,7 +22,7 @@ pub const TARGETS: &str = "envs, policies, all";
 pub struct BenchArgs {
     /// What to measure: `envs` (control steps/s of every task; robosuite too when built with
     /// `--features python`), `policies` (training samples/s and inference latency of
-    /// SegDiff, DP and ACT, with the PyTorch reference) or `all`.
+    /// SegDiff, DP, ACT and CoA, with the PyTorch reference) or `all`.
     #[arg(default_value = "all")]
     pub what: String,
     /// Episodes per task for `envs`.
@@ -39,7 +39,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "quick,paper")]
     pub sizes: Vec<String>,
     /// Policies, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "segdiff,dp,act")]
+    #[arg(long, value_delimiter = ',', default_value = "segdiff,dp,act,coa")]
     pub policies: Vec<String>,
     /// Environments in lockstep (inference batch sizes), comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "1,25")]

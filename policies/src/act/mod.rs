@@ -27,7 +27,6 @@ use crate::api::{entry, PolicyEntry};
 /// The registry line of ACT.
 pub const fn registry_entry() -> PolicyEntry {
     entry::<ActModel>(
-        POLICY_NAME,
         "ACT-style CVAE transformer with action chunking and exponential temporal ensembling",
     )
     .with_bench(&bench::BENCH)

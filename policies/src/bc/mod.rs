@@ -19,7 +19,6 @@ use crate::api::{entry, PolicyEntry};
 /// The registry line of BC.
 pub const fn registry_entry() -> PolicyEntry {
     entry::<BcModel>(
-        POLICY_NAME,
         "Behaviour cloning: an MLP regressing an action chunk from the observation history",
     )
 }

@@ -26,7 +26,6 @@ use crate::api::{entry, PolicyEntry};
 /// The registry line of CoA.
 pub const fn registry_entry() -> PolicyEntry {
     entry::<CoaModel>(
-        POLICY_NAME,
         "Chain-of-Action: keyframe-first autoregressive action chains with dynamic stopping \
          and a reverse temporal ensemble",
     )

@@ -24,7 +24,6 @@ use crate::api::{entry, PolicyEntry};
 /// The registry line of DP.
 pub const fn registry_entry() -> PolicyEntry {
     entry::<DpModel>(
-        POLICY_NAME,
         "Diffusion Policy: sliding-window action diffusion, with or without vanilla temporal ensembling",
     )
     .with_bench(&bench::BENCH)

@@ -179,7 +179,10 @@ impl DpPolicy {
     }
 }
 
-slot_policy!(DpPolicy, POLICY_NAME, |p| p.model.meta.config.n_obs_steps);
+// The history the harness must keep: `n_obs_steps` decision frames, `hold_steps` apart.
+slot_policy!(DpPolicy, POLICY_NAME, |p| {
+    (p.model.meta.config.n_obs_steps - 1) * p.inference.hold_steps + 1
+});
 
 #[cfg(test)]
 mod tests {
@@ -291,6 +294,15 @@ mod tests {
         }
         let replans: Vec<f64> = got.iter().map(|g| g.1).collect();
         assert_eq!(replans, [1.0, 0., 0., 0., 0., 0., 0., 0., 0., 1.0]);
+        // The harness keeps n_obs_steps decision frames, hold_steps apart.
+        let two = DpInference {
+            hold_steps: 4,
+            ..cfg.inference.clone()
+        };
+        let mut two_cfg = cfg.clone();
+        two_cfg.n_obs_steps = 2;
+        let p = DpPolicy::new(model(&two_cfg), two).unwrap();
+        assert_eq!(p.n_obs_steps(), 5);
         // Interpolated: the first hold starts at its target, the second walks from it.
         let interp = run(
             DpInference {

@@ -20,7 +20,6 @@ use crate::api::{entry, PolicyEntry};
 /// The registry line of SegDiff.
 pub const fn registry_entry() -> PolicyEntry {
     entry::<SegDiffModel>(
-        POLICY_NAME,
         "SegDiff: segmented trajectory diffusion with dynamic temporal ensembling",
     )
     .with_bench(&bench::BENCH)

@@ -182,7 +182,7 @@ fn training_is_deterministic_from_the_seed_and_checkpoints_round_trip() {
 fn bad_demonstrations_are_errors_naming_the_demo_and_write_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("model.safetensors");
-    let e = entry::<CoaModel>(POLICY_NAME, "test");
+    let e = entry::<CoaModel>("test");
     let run = |eps: &[TrainEpisode], sets: &[(String, String)]| {
         let req = TrainRequest {
             data: TrainData {
