@@ -57,7 +57,7 @@ enum Cmd {
     },
     /// Train a policy on demonstrations; writes model.safetensors + sidecar + train_info.json.
     Train {
-        /// Policy: segdiff, dp or act (see `segbench policies`).
+        /// Policy: a registered name, e.g. segdiff, dp, act, bc or coa (`segbench policies` lists them).
         #[arg(long)]
         policy: String,
         /// Task id (checked against the dataset).

@@ -4,12 +4,13 @@
 //!
 //! `cargo run --release -p segbench-policies --example engine_bench -- NET WHAT [BATCH] [REPS] [--default-purge]`
 //!
-//! - NET: `segdiff-quick`, `segdiff-paper`, `dp-quick`, `dp-paper`, `act-quick`, `act-paper`
-//!   (the registry profiles' networks, shaped for reach_target: 11 observation values,
-//!   10-value encoded actions);
+//! - NET: `segdiff-quick`, `segdiff-paper`, `dp-quick`, `dp-paper`, `act-quick`, `act-paper`,
+//!   `coa-quick`, `coa-paper` (the registry profiles' networks, shaped for reach_target: 11
+//!   observation values, 10-value encoded actions; CoA with a chain of 40 actions);
 //! - WHAT: `train` (one optimisation step at BATCH, default the profile's batch size:
-//!   DDPM epsilon MSE + AdamW (+ EMA) for SegDiff / DP, L1 + KL + AdamW for ACT),
-//!   `forward` (one evaluation forward pass at BATCH, default 1), or `dte` / `sample`
+//!   DDPM epsilon MSE + AdamW (+ EMA) for SegDiff / DP, L1 + KL + AdamW for ACT, CoA's
+//!   teacher-forced action + latent L1 + AdamW), `forward` (one evaluation forward pass at
+//!   BATCH, default 1; CoA: encoder + one full-length teacher-forced decode), or `dte` / `sample`
 //!   (SegDiff's control step: invert BATCH buffers with IS 10, then sample 2 x BATCH rows
 //!   with the profile's SS; `sample`: DP's, BATCH rows with SS).
 //!
@@ -27,6 +28,8 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::ObsLayout;
 use segbench_policies::act::{kl_divergence, ActConfig, ActNet, ActTokens};
 use segbench_policies::api::RegistryConfig;
+use segbench_policies::coa::net::{CoaNet, CoaTokens};
+use segbench_policies::coa::CoaConfig;
 use segbench_policies::codec::ENC_DIM;
 use segbench_policies::common::optim::Optimizer;
 use segbench_policies::common::{randn, ParamStore};
@@ -85,7 +88,7 @@ fn time<F: FnMut() -> segbench_policies::Result<()>>(
 
 fn usage() -> ! {
     eprintln!(
-        "usage: engine_bench NET WHAT [BATCH] [REPS] [--default-purge]\n  NET: segdiff-quick | segdiff-paper | dp-quick | dp-paper | act-quick | act-paper\n  WHAT: train | forward | dte (SegDiff) | sample (DP)"
+        "usage: engine_bench NET WHAT [BATCH] [REPS] [--default-purge]\n  NET: segdiff-quick | segdiff-paper | dp-quick | dp-paper | act-quick | act-paper | coa-quick | coa-paper\n  WHAT: train | forward | dte (SegDiff) | sample (DP)"
     );
     std::process::exit(2)
 }
@@ -108,7 +111,43 @@ fn main() -> segbench_policies::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let layout = ObsLayout::from_sizes(OBS);
     let obs_dim = layout.dim();
-    let (wall, cpu, params) = if policy == "act" {
+    let (wall, cpu, params) = if policy == "coa" {
+        let c = CoaConfig::named_profile(size)?;
+        let tokens = CoaTokens {
+            obs_dim,
+            obs_tokens: segbench_policies::nets::tokens::field_tokens(&layout, obs_dim)?,
+            chain_len: 40,
+        };
+        let mut store = ParamStore::new(&dev);
+        let net = CoaNet::new(&c.net, &tokens, &mut store.builder(0))?;
+        let b = batch.unwrap_or(if *what == "train" { c.batch_size } else { 1 });
+        let (n, h) = (tokens.chain_len, c.net.mtp_heads);
+        let obs = randn(&mut rng, &[b, obs_dim], &dev)?;
+        let prop = randn(&mut rng, &[b, ENC_DIM], &dev)?;
+        let seq = randn(&mut rng, &[b, n, ENC_DIM], &dev)?;
+        let tgt = randn(&mut rng, &[b, n, h, ENC_DIM], &dev)?;
+        let (w, cp) = match what.as_str() {
+            "forward" => time(reps, || {
+                let mem = net.encode(&obs, &prop, &mut Ctx::Eval)?;
+                net.teacher_forced(&mem, &seq, &mut Ctx::Eval).map(|_| ())
+            })?,
+            "train" => {
+                let mut opt = Optimizer::new(&c.optim, &store, 1000)?;
+                let mut train_rng = ChaCha8Rng::seed_from_u64(1);
+                time(reps, || {
+                    let mem = net.encode(&obs, &prop, &mut Ctx::Train(&mut train_rng))?;
+                    let x = net.teacher_forced(&mem, &seq, &mut Ctx::Train(&mut train_rng))?;
+                    let l_act = (net.to_action(&x)? - &tgt)?.abs()?.mean_all()?;
+                    let l_lat = (&x - net.embed(&tgt)?)?.abs()?.mean_all()?;
+                    let loss = (&l_act + (l_lat * c.latent_weight)?)?;
+                    loss.to_scalar::<f32>()?;
+                    opt.backward_step(&loss).map(|_| ())
+                })?
+            }
+            _ => usage(),
+        };
+        (w, cp, store.num_elements())
+    } else if policy == "act" {
         let c = ActConfig::named_profile(size)?;
         let tokens = ActTokens::from_layout(&layout, obs_dim, c.chunk_size)?;
         let mut store = ParamStore::new(&dev);

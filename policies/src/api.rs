@@ -78,7 +78,8 @@ pub struct TrainOutput {
     pub train_samples: usize,
     /// Parameter count of the network.
     pub params: usize,
-    /// Training batch size of the resolved config.
+    /// Rows per optimisation step: the resolved batch, capped at `train_samples` where the
+    /// trainer draws without replacement ([`RegistryConfig::effective_batch`]).
     pub batch_size: usize,
     /// Per-sample reconstruction RMSE `(sample, rmse)` (SegDiff only).
     pub recon: Vec<(usize, f32)>,
@@ -313,7 +314,7 @@ fn train_entry<M: RegisteredModel>(
         summary: card.summary,
         train_samples: card.train_samples,
         params: card.params,
-        batch_size: cfg.batch_size(),
+        batch_size: cfg.effective_batch(card.train_samples),
         recon,
     })
 }
@@ -361,6 +362,12 @@ pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
     fn check(&self) -> Result<()>;
     /// Training batch size.
     fn batch_size(&self) -> usize;
+    /// Rows per optimisation step on `train_samples` samples: the batch capped at the
+    /// sample count (the trainers that shuffle samples per epoch), unless the trainer draws
+    /// with replacement (CoA's segments) and keeps its full batch.
+    fn effective_batch(&self, train_samples: usize) -> usize {
+        self.batch_size().min(train_samples).max(1)
+    }
     /// The default inference settings.
     fn inference(&self) -> &Self::Inference;
     /// The named profile; an unknown name is an error naming it and the known ones.

@@ -242,7 +242,8 @@ pub fn variants(policy: &str, size: &str) -> Result<Vec<BenchVariant>, HarnessEr
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainBench {
-    /// Training batch (the profile's, capped at the number of samples).
+    /// Rows per training step (the profile's batch, capped at the number of samples unless
+    /// the trainer draws with replacement, as CoA does).
     pub batch: usize,
     /// Training samples built from the demos.
     pub train_samples: usize,
@@ -468,7 +469,7 @@ fn train_policy(
     let n = out.train_samples;
     Ok(Trained {
         params: out.params,
-        train: train_timing(&marks, cfg.train_warmup, out.batch_size.min(n).max(1), n)?,
+        train: train_timing(&marks, cfg.train_warmup, out.batch_size, n)?,
         torch_spec,
         weights,
     })

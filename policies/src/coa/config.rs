@@ -271,6 +271,11 @@ impl RegistryConfig for CoaConfig {
     fn batch_size(&self) -> usize {
         self.batch_size
     }
+    fn effective_batch(&self, _train_samples: usize) -> usize {
+        // Every row draws a segment, then a start inside it, with replacement: the batch is
+        // never capped by the number of segments.
+        self.batch_size
+    }
     fn inference(&self) -> &CoaInference {
         &self.inference
     }

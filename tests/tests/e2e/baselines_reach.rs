@@ -54,15 +54,19 @@ fn success(model: &Path, json: &Path) -> f64 {
 
 /// The 50 expert demos of reach_target, collected once per test binary and shared by the
 /// per-policy tests (which the test harness runs two at a time on CI's two cores). They
-/// live in cargo's per-target scratch folder (`CARGO_TARGET_TMPDIR`), one file per process.
+/// live in cargo's per-target scratch folder (`CARGO_TARGET_TMPDIR`) under one fixed name:
+/// each run collects into a file of its own and renames it over that name (same seeds,
+/// same bytes), so runs do not pile up files and a concurrent run never reads half a file.
 fn demos() -> &'static Path {
     static DEMOS: OnceLock<PathBuf> = OnceLock::new();
     DEMOS.get_or_init(|| {
         let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
-        let demos = dir.join(format!("baselines_reach-{}.hdf5", std::process::id()));
-        let report = collect("reach_target", 50, &demos, false).unwrap();
+        let fresh = dir.join(format!("baselines_reach-{}.hdf5", std::process::id()));
+        let report = collect("reach_target", 50, &fresh, false).unwrap();
         assert_eq!(report.kept, 50);
         assert!(report.seeds.iter().all(|&s| s < 100_000));
+        let demos = dir.join("baselines_reach-demos50.hdf5");
+        std::fs::rename(&fresh, &demos).unwrap();
         demos
     })
 }
