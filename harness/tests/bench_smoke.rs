@@ -68,7 +68,15 @@ fn every_policy_variant_and_batch_has_a_row() {
         assert_eq!(got, want, "{}", case.id);
         assert!(case.params > 0);
         assert_eq!(case.train.step.n, 2, "{}: timed training steps", case.id);
-        assert!(case.train.batch >= 1 && case.train.batch <= case.train.train_samples);
+        assert!(case.train.batch >= 1);
+        // Trainers that shuffle samples cap the batch at their count; CoA draws segments
+        // with replacement and keeps its profile's batch.
+        if case.policy == "coa" {
+            let quick = segbench_policies::coa::CoaConfig::quick().batch_size;
+            assert_eq!(case.train.batch, quick, "{}", case.id);
+        } else {
+            assert!(case.train.batch <= case.train.train_samples, "{}", case.id);
+        }
         assert!(case.train.samples_per_s > 0.0);
         for r in &case.inference {
             let p = r
