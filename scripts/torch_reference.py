@@ -445,6 +445,18 @@ def main():
         opt, sched = make_optimizer(model, case["optim"], total)
         params = [p for p in model.parameters()]
         pool = max(4 * bs, 256)
+        max_grad_norm = case["optim"].get("max_grad_norm")
+
+        def optimise(loss):
+            # One optimisation step as segbench's Optimizer::backward_step: read the loss
+            # (segbench reports it), backward, clip the global norm when set, AdamW, schedule.
+            loss.item()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if max_grad_norm:
+                torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+            opt.step()
+            sched.step()
 
         if case["policy"] == "act":
             tok = case["tokens"]
@@ -464,14 +476,7 @@ def main():
                 l1 = (pred - act).abs().mean()
                 kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp()).sum(-1)).mean()
                 loss = l1 + kl_w * kl
-                loss.item()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                mg = case["optim"].get("max_grad_norm")
-                if mg:
-                    torch.nn.utils.clip_grad_norm_(params, mg)
-                opt.step()
-                sched.step()
+                optimise(loss)
 
         elif case["policy"] == "coa":
             tok = case["tokens"]
@@ -496,14 +501,7 @@ def main():
                 l_act = ((model.action_head(x) - tgt).abs() * mask).sum() / (valid * ENC_DIM)
                 l_lat = ((x - model.action_embed(tgt)).abs() * mask).sum() / (valid * d_model)
                 loss = l_act + lw * l_lat
-                loss.item()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                mg = case["optim"].get("max_grad_norm")
-                if mg:
-                    torch.nn.utils.clip_grad_norm_(params, mg)
-                opt.step()
-                sched.step()
+                optimise(loss)
 
         else:
             ddim = Ddim(case["diffusion"])
@@ -522,14 +520,7 @@ def main():
                 a = ddim.ac[kk].view(bs, 1, 1)
                 xk = a.sqrt() * x0 + (1 - a).sqrt() * eps
                 loss = F.mse_loss(model(xk, kk.float(), cond), eps)
-                loss.item()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                mg = case["optim"].get("max_grad_norm")
-                if mg:
-                    torch.nn.utils.clip_grad_norm_(params, mg)
-                opt.step()
-                sched.step()
+                optimise(loss)
                 if ema_params is not None:
                     decay = ema_decay(case["ema"], n_update[0])
                     n_update[0] += 1
