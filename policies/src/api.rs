@@ -349,6 +349,14 @@ impl std::fmt::Debug for PolicyEntry {
 /// A named profile of a training config: its name and its constructor.
 pub type Profile<C> = (&'static str, fn() -> C);
 
+/// Rows per optimisation step for a trainer that shuffles its `train_samples` samples once
+/// per epoch and draws without replacement: the configured batch, capped at the sample count
+/// (and at least 1). Every such trainer calls this, and [`RegistryConfig::effective_batch`]
+/// reports it, so the bench's samples/s and `TrainOutput::batch_size` count what was trained.
+pub fn capped_batch(batch_size: usize, train_samples: usize) -> usize {
+    batch_size.min(train_samples).max(1)
+}
+
 /// A policy's training config as the registry resolves it: a named profile, then a TOML
 /// file, then dotted overrides, then the run's seed, then the config's own checks.
 pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
@@ -366,7 +374,7 @@ pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
     /// sample count (the trainers that shuffle samples per epoch), unless the trainer draws
     /// with replacement (CoA's segments) and keeps its full batch.
     fn effective_batch(&self, train_samples: usize) -> usize {
-        self.batch_size().min(train_samples).max(1)
+        capped_batch(self.batch_size(), train_samples)
     }
     /// The default inference settings.
     fn inference(&self) -> &Self::Inference;

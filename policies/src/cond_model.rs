@@ -11,6 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::api::capped_batch;
 use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
@@ -182,7 +183,7 @@ impl CondModel {
         let mut rng = ChaCha8Rng::seed_from_u64(train.seed);
         rng.set_stream(DATA_STREAM);
         let mut order = ShuffledOrder::new(samples.n);
-        let bs = batch_size.min(samples.n).max(1);
+        let bs = capped_batch(batch_size, samples.n);
         let tdim = samples.target_dim();
         let mut window = LossWindow::<1>::new(steps);
         for step in 0..steps {

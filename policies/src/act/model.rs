@@ -12,7 +12,7 @@ use segbench_core::ObsLayout;
 use crate::act::config::{ActConfig, ActInference};
 use crate::act::net::{kl_divergence, ActNet, ActTokens};
 use crate::act::policy::ActPolicy;
-use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
+use crate::api::{capped_batch, ModelCard, RegisteredModel, TrainData, Trained};
 use crate::codec::{encode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
@@ -180,7 +180,7 @@ pub fn train_act(
     let mut data_rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     data_rng.set_stream(DATA_STREAM);
     let mut order = ShuffledOrder::new(n);
-    let bs = cfg.batch_size.min(n).max(1);
+    let bs = capped_batch(cfg.batch_size, n);
     let tdim = k * ENC_DIM;
     let latent = cfg.net.latent_dim;
     let mut window = LossWindow::<3>::new(cfg.train_steps);

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::ObsLayout;
 
-use crate::api::{ModelCard, RegisteredModel, TrainData, TrainProgress, Trained};
+use crate::api::{capped_batch, ModelCard, RegisteredModel, TrainData, TrainProgress, Trained};
 use crate::bc::config::{BcConfig, BcInference};
 use crate::bc::policy::BcPolicy;
 use crate::codec::{encode_all, ENC_DIM};
@@ -163,7 +163,7 @@ pub fn train_bc(
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     rng.set_stream(DATA_STREAM);
     let mut order = ShuffledOrder::new(n);
-    let bs = cfg.batch_size.min(n);
+    let bs = capped_batch(cfg.batch_size, n);
     let mut window = LossWindow::<1>::new(cfg.train_steps);
     for step in 0..cfg.train_steps {
         let [xb, yb] = order.gather(&mut rng, bs, [(&cond, cdim), (&target, tdim)]);

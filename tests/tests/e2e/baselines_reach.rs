@@ -14,8 +14,15 @@ use segbench::cmd::eval::{eval, EvalJob};
 use segbench::cmd::train::{train, TrainJob};
 use segbench::rollout::RolloutConfig;
 
-/// Trains `policy` at `profile` (seed 0) on `demos`, returns the training losses.
-fn train_quick(policy: &str, profile: &str, demos: &Path, out: &Path) -> Vec<f32> {
+/// Trains `policy` at `profile` with the `sets` overrides (seed 0) on `demos`, returns the
+/// training losses.
+fn train_quick(
+    policy: &str,
+    profile: &str,
+    sets: &[(&str, &str)],
+    demos: &Path,
+    out: &Path,
+) -> Vec<f32> {
     let job = TrainJob {
         policy: policy.into(),
         task: Some("reach_target".into()),
@@ -23,7 +30,10 @@ fn train_quick(policy: &str, profile: &str, demos: &Path, out: &Path) -> Vec<f32
         max_demos: None,
         profile: profile.into(),
         config: None,
-        sets: vec![],
+        sets: sets
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
         seed: 0,
         out: out.to_path_buf(),
         dump_recon: None,
@@ -71,44 +81,54 @@ fn demos() -> &'static Path {
     })
 }
 
-/// Trains `policy` at `profile` on the shared demos, requires the loss to fall and >= 80%
-/// held-out success.
-fn solves_reach(policy: &str, profile: &str) {
+/// Trains `policy` at `profile` (with `sets`) on the shared demos, requires the loss to fall
+/// and >= 80% held-out success.
+fn solves_reach(policy: &str, profile: &str, sets: &[(&str, &str)]) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join(format!("{policy}-{profile}"));
-    let losses = train_quick(policy, profile, demos(), &out);
+    let losses = train_quick(policy, profile, sets, demos(), &out);
     assert!(
         losses.last().unwrap() < &(0.5 * losses[0]),
         "{policy} {profile}: training loss did not fall: {losses:?}"
     );
     let rate = success(&out, &out.join("eval.json"));
+    eprintln!("{policy} {profile} {sets:?} on reach_target: success {rate}");
     assert!(
         rate >= 0.8,
         "{policy} {profile} on reach_target: success {rate} < 0.8"
     );
 }
 
+/// Training budgets sized by what the tests must show (CI time, issue 22): reach_target is
+/// the easiest task, and these budgets are a fraction of the profiles' defaults with the
+/// success measured well above the floor (README "Policies"). DP's quick profile trains
+/// 3000 steps; 1000 (SegDiff quick's budget, also the CI regression sweep's DP budget) is
+/// enough here.
+const DP_STEPS: &[(&str, &str)] = &[("train_steps", "1000")];
+/// CoA quick trains 1000 steps at ~0.1 s a step; 600 is enough here.
+const COA_STEPS: &[(&str, &str)] = &[("train_steps", "600")];
+
 #[test]
 fn quick_dp_solves_reach_target() {
-    solves_reach("dp", "quick");
+    solves_reach("dp", "quick", DP_STEPS);
 }
 
 #[test]
 fn quick_dp_awe_solves_reach_target() {
-    solves_reach("dp", "quick_awe");
+    solves_reach("dp", "quick_awe", DP_STEPS);
 }
 
 #[test]
 fn quick_act_solves_reach_target() {
-    solves_reach("act", "quick");
+    solves_reach("act", "quick", &[]);
 }
 
 #[test]
 fn quick_bc_solves_reach_target() {
-    solves_reach("bc", "quick");
+    solves_reach("bc", "quick", &[]);
 }
 
 #[test]
 fn quick_coa_solves_reach_target() {
-    solves_reach("coa", "quick");
+    solves_reach("coa", "quick", COA_STEPS);
 }

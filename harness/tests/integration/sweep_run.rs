@@ -14,8 +14,7 @@ use segbench::sweep::graph::expand;
 use segbench::sweep::run::{run_sweep, RunOptions};
 use segbench::sweep::shard::Shard;
 
-mod common;
-use common::{files_named, toy_sweep};
+use crate::common::{files_named, toy_sweep};
 
 /// Tiny training so that a sweep takes a few seconds (see [`toy_sweep`]), 2 evaluation
 /// episodes; the L = 15 variant trains a second model per seed.
@@ -262,7 +261,7 @@ fn existing_datasets_replace_collection_and_are_keyed_by_content() {
     let dir = tempfile::tempdir().unwrap();
     let collect = |n: &str, name: &str| {
         let path = dir.path().join(name);
-        let o = common::segbench(&[
+        let o = crate::common::segbench(&[
             "collect",
             "--task",
             "reach_target",
@@ -271,7 +270,7 @@ fn existing_datasets_replace_collection_and_are_keyed_by_content() {
             "--out",
             path.to_str().unwrap(),
         ]);
-        assert!(o.status.success(), "{}", common::text(&o));
+        assert!(o.status.success(), "{}", crate::common::text(&o));
         path
     };
     let four = collect("4", "four.hdf5");

@@ -6,9 +6,7 @@
 //! `#[ignore]`d `mode_and_perturbation_rates` prints package's mode split and how often banana
 //! is moved over 100 seeds (`-- --ignored --nocapture`; SEGBENCH_SEEDS changes the count).
 
-mod common;
-
-use common::{bits, drive, run_expert, Episode};
+use crate::common::{bits, drive, run_expert, Episode};
 use segbench_core::{Action, Env, Observation};
 use segbench_envs::expert::yaw_of;
 use segbench_envs::sim::{Quat, Vec3};

@@ -8,8 +8,7 @@ use std::path::Path;
 
 use segbench::regress::{parse_reference, read_reference, CellCount, COLUMNS};
 
-mod common;
-use common::{segbench, text, toy_sweep};
+use crate::common::{segbench, text, toy_sweep};
 
 /// SegDiff and DP at toy scale on reach_target (MLP noise nets of width 32, 30 steps,
 /// 3 demos, 4 evaluation episodes): two models, three cells.

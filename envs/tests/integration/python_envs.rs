@@ -5,14 +5,11 @@
 //! perturbed variants) and the generic `python:<module>:<Class>` plug-in path (protocol,
 //! Python exceptions as typed errors with the traceback, unknown modules and classes).
 //!
-//! Run: `cargo test -p segbench-envs --features python --test python_envs`. The `#[ignore]`d
-//! `expert_success_rates` measures 50 seeds per task (add `-- --ignored --nocapture`).
+//! Run: `cargo test --release -p segbench-envs --features python --test integration --
+//! python_envs`. The `#[ignore]`d `expert_success_rates` measures 50 seeds per task (add
+//! `--ignored --nocapture`).
 
-#![cfg(feature = "python")]
-
-mod common;
-
-use common::{assert_gripper_toggles_only_while_stopped, assert_keyposes_held, bits};
+use crate::common::{assert_gripper_toggles_only_while_stopped, assert_keyposes_held, bits};
 use segbench_core::{Action, Env, EnvError, Observation};
 use segbench_envs::{make, Backend, TASKS};
 

@@ -6,12 +6,12 @@
 //! last is a stop of at least three repeated poses; the gripper changes only while stopped),
 //! and keypose extraction recovering the expert's plan. Task-specific behaviour is tested in
 //! tasks_specific.rs. The `#[ignore]`d `expert_success_rates` measures 100 seeds per task
-//! (`cargo test -p segbench-envs --test native_conformance -- --ignored --nocapture`;
-//! SEGBENCH_SEEDS, SEGBENCH_FIRST_SEED and SEGBENCH_TASK change the range).
+//! (`cargo test --release -p segbench-envs --test integration -- native_conformance --ignored
+//! --nocapture`; SEGBENCH_SEEDS, SEGBENCH_FIRST_SEED and SEGBENCH_TASK change the range).
 
-mod common;
-
-use common::{assert_gripper_toggles_only_while_stopped, assert_keyposes_held, bits, run_expert};
+use crate::common::{
+    assert_gripper_toggles_only_while_stopped, assert_keyposes_held, bits, run_expert,
+};
 use segbench_core::traj::{extract_keyposes_detailed, KeyposeConfig, KeyposeKind};
 use segbench_core::{Action, Env, EnvError, Observation};
 use segbench_envs::{make, Backend, TASKS};

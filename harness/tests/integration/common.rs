@@ -1,8 +1,6 @@
 //! Helpers shared by the harness's integration tests: toy sweeps small enough to train and
 //! evaluate in seconds, running the `segbench` binary, and finding result files in a sweep's
-//! output tree. Each test binary uses a subset, hence the `dead_code` allowance.
-
-#![allow(dead_code)]
+//! output tree. Not every helper is used in every feature set (main.rs allows `dead_code`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -11,8 +11,7 @@ use segbench::sweep::config::parse;
 use segbench::sweep::graph::expand;
 use segbench::sweep::run::{run_sweep, RunOptions};
 
-mod common;
-use common::{files_named, text, toy_sweep};
+use crate::common::{files_named, text, toy_sweep};
 
 /// A quick-sweep-shaped grid at toy scale: SegDiff (DTE and RAND) and DP (with and without
 /// temporal ensembling) on reach_target, with MLP noise nets of width 32, 30 training steps,

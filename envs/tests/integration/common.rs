@@ -1,9 +1,7 @@
 //! Helpers shared by the environment tests: bit patterns of observations, driving a task's
 //! scripted expert while recording what it did, and the two halves of the expert's keypose
-//! contract (keyposes are stops; the gripper changes only while stopped). Each test binary
-//! uses a subset, hence the `dead_code` allowance.
-
-#![allow(dead_code)]
+//! contract (keyposes are stops; the gripper changes only while stopped). Not every helper
+//! is used without the `python` feature (main.rs allows `dead_code`).
 
 use segbench_core::{Action, Env, Expert, Observation};
 

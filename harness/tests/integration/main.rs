@@ -1,0 +1,16 @@
+//! The harness's integration tests as one test binary. Each integration-test file used to be
+//! its own binary, and every one of them linked the whole candle / rapier / pyo3 stack at
+//! release optimisation: merging them cuts CI's build by one link per file, and lets the test
+//! harness run them two at a time. Run one group: `cargo test --release -p segbench --test
+//! integration -- sweep_run`.
+
+#[allow(dead_code)]
+mod common;
+
+mod bench_smoke;
+mod determinism;
+mod keyposes;
+mod regress;
+mod sweep_config;
+mod sweep_run;
+mod sweep_table;
