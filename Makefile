@@ -11,10 +11,15 @@ export CANDLE_NUM_THREADS ?= $(THREADS)
 export MIMALLOC_PURGE_DELAY ?= -1
 SEGBENCH := target/release/segbench
 
-.PHONY: setup build release demo test fmt-check clippy unit doc bench check-experts clean-results
+.PHONY: setup setup-system build release demo test fmt-check clippy unit doc bench check-experts clean-results
 
-setup:
+# setup-system: what compiling needs (Debian packages); setup: also the Python venv the
+# tests embed. Clippy and rustdoc need only the first, so `.ci/run` installs the venv in the
+# background while they run (scripts/setup_python.sh serialises concurrent installs).
+setup-system:
 	bash scripts/setup_system.sh
+
+setup: setup-system
 	bash scripts/setup_python.sh
 
 build: setup
@@ -41,7 +46,7 @@ fmt-check:
 # build scripts and proc-macros are compiled once for all of them.
 TEST_FEATURES ?= --features segbench-tests/python
 
-clippy: setup
+clippy: setup-system
 	$(CARGO) clippy --release --workspace --all-targets $(TEST_FEATURES) -- -D warnings
 	# The bridge's feature-off paths (a build without `python` must still be clean).
 	$(CARGO) clippy --release -p segbench-envs --all-targets -- -D warnings
@@ -49,7 +54,7 @@ clippy: setup
 unit: setup
 	$(CARGO) test --release --workspace $(TEST_FEATURES) --no-fail-fast
 
-doc: setup
+doc: setup-system
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --workspace --no-deps $(TEST_FEATURES)
 
 test: fmt-check clippy unit doc
