@@ -14,8 +14,7 @@ SEGBENCH := target/release/segbench
 .PHONY: setup setup-system build release demo test fmt-check clippy unit doc bench check-experts clean-results
 
 # setup-system: what compiling needs (Debian packages); setup: also the Python venv the
-# tests embed. Clippy and rustdoc need only the first, so `.ci/run` installs the venv in the
-# background while they run (scripts/setup_python.sh serialises concurrent installs).
+# tests embed. Clippy and rustdoc need only the first.
 setup-system:
 	bash scripts/setup_system.sh
 

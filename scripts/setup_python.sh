@@ -17,9 +17,8 @@ H5PY_VERSION="3.16.0"
 # dependency) importable.
 PKGS=("mujoco==$MUJOCO_VERSION" "robosuite==$ROBOSUITE_VERSION" "numpy>=1.26,<2.3" "h5py==$H5PY_VERSION")
 
-# One install at a time per venv: `.ci/run` starts this script in the background while clippy
-# compiles, and `make unit` runs it again before the tests; the second waits here for the
-# first, then finds the venv ready.
+# One install at a time per venv (two `make` targets, or two checkouts sharing
+# $SEGBENCH_VENV): a second run waits here for the first, then finds the venv ready.
 mkdir -p "$(dirname "$VENV")"
 exec 9>"$VENV.lock"
 flock 9
