@@ -12,6 +12,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod cmd;
 pub mod error;
+pub mod limits;
 pub mod machine;
 pub mod progress;
 pub mod regress;

@@ -13,6 +13,7 @@ use rayon::prelude::*;
 use segbench_core::{Action, Env, EpisodeRecord, ObsHistory, Policy};
 
 use crate::error::HarnessError;
+use crate::limits::{range, MAX_ENVS, MAX_EPISODES};
 
 /// Settings of one evaluation run.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -42,11 +43,11 @@ impl Default for RolloutConfig {
 impl RolloutConfig {
     /// Checks the values, naming the bad one.
     pub fn validate(&self) -> Result<(), HarnessError> {
-        if self.episodes == 0 {
-            return Err(invalid("episodes", self.episodes, ">= 1"));
+        if !(1..=MAX_EPISODES).contains(&self.episodes) {
+            return Err(invalid("episodes", self.episodes, &range(MAX_EPISODES)));
         }
-        if self.n_envs == 0 {
-            return Err(invalid("n_envs", self.n_envs, ">= 1"));
+        if !(1..=MAX_ENVS).contains(&self.n_envs) {
+            return Err(invalid("n_envs", self.n_envs, &range(MAX_ENVS)));
         }
         if self.seed_base < 100_000 {
             return Err(invalid(
@@ -208,4 +209,32 @@ pub fn success_rate(records: &[EpisodeRecord]) -> f64 {
         return 0.0;
     }
     records.iter().filter(|r| r.success).count() as f64 / records.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_out_of_range_name_the_bound() {
+        let base = RolloutConfig::default();
+        let err = |c: RolloutConfig| c.validate().unwrap_err().to_string();
+        let e = err(RolloutConfig {
+            episodes: 1_000_000_000_000,
+            ..base.clone()
+        });
+        assert!(e.contains("episodes") && e.contains("1 ..= 100000"), "{e}");
+        let e = err(RolloutConfig {
+            n_envs: MAX_ENVS + 1,
+            ..base.clone()
+        });
+        assert!(e.contains("n_envs") && e.contains("1 ..= 1024"), "{e}");
+        RolloutConfig {
+            episodes: MAX_EPISODES,
+            n_envs: MAX_ENVS,
+            ..base
+        }
+        .validate()
+        .unwrap();
+    }
 }

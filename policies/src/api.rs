@@ -370,6 +370,8 @@ pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
     fn check(&self) -> Result<()>;
     /// Training batch size.
     fn batch_size(&self) -> usize;
+    /// Optimisation steps.
+    fn train_steps(&self) -> u64;
     /// Rows per optimisation step on `train_samples` samples: the batch capped at the
     /// sample count (the trainers that shuffle samples per epoch), unless the trainer draws
     /// with replacement (CoA's segments) and keeps its full batch.
@@ -415,8 +417,36 @@ pub fn resolve_profile<C: RegistryConfig>(
 ) -> Result<C> {
     let mut c: C = resolve_config(&C::named_profile(profile)?, config_toml, sets)?;
     *c.seed_mut() = seed;
+    check_budget(c.train_steps(), c.batch_size())?;
     c.check()?;
     Ok(c)
+}
+
+/// Upper bound of `train_steps` for every policy: 100x the paper's 100k iterations. A larger
+/// value is a typo (or `1e12`), and would only fail, or run for years, after the demos were
+/// read and the model built.
+pub const MAX_TRAIN_STEPS: u64 = 10_000_000;
+/// Upper bound of `batch_size` for every policy (the paper's largest is 256).
+pub const MAX_BATCH_SIZE: usize = 65_536;
+
+/// The registry-wide budget keys in range: `train_steps` in `1 ..= MAX_TRAIN_STEPS`,
+/// `batch_size` in `1 ..= MAX_BATCH_SIZE`, checked before any data is read.
+fn check_budget(train_steps: u64, batch_size: usize) -> Result<()> {
+    if !(1..=MAX_TRAIN_STEPS).contains(&train_steps) {
+        return Err(EngineError::invalid(
+            "train_steps",
+            train_steps,
+            format!("1 ..= {MAX_TRAIN_STEPS}"),
+        ));
+    }
+    if !(1..=MAX_BATCH_SIZE).contains(&batch_size) {
+        return Err(EngineError::invalid(
+            "batch_size",
+            batch_size,
+            format!("1 ..= {MAX_BATCH_SIZE}"),
+        ));
+    }
+    Ok(())
 }
 
 /// [`resolve_profile`] as JSON: every policy's [`ResolveFn`].

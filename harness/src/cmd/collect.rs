@@ -14,6 +14,7 @@ use segbench_envs::registry;
 
 use super::tasks::run_expert_with;
 use crate::error::HarnessError;
+use crate::limits::{range, MAX_DEMOS};
 use crate::progress;
 
 /// What a collection did.
@@ -38,11 +39,11 @@ pub fn collect(
     out: &Path,
     show_progress: bool,
 ) -> Result<CollectReport, HarnessError> {
-    if episodes == 0 {
+    if !(1..=MAX_DEMOS).contains(&episodes) {
         return Err(HarnessError::Invalid {
             what: "episodes".into(),
-            value: "0".into(),
-            accepted: "an integer >= 1".into(),
+            value: episodes.to_string(),
+            accepted: range(MAX_DEMOS),
         });
     }
     let mut env = registry::make(task)?;
@@ -130,4 +131,27 @@ pub fn run(task: &str, episodes: usize, out: &Path) -> Result<(), HarnessError> 
         out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `--episodes 18446744073709551615` used to panic on the capacity overflow, and 1e12
+    /// abort on the allocation: now both are errors naming the bound, and nothing is written.
+    #[test]
+    fn huge_demo_counts_are_errors_before_anything_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("demos.hdf5");
+        for n in [0, MAX_DEMOS + 1, 1_000_000_000_000, usize::MAX] {
+            let err = collect("reach_target", n, &out, false)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains(&n.to_string()) && err.contains("1 ..= 10000"),
+                "{err}"
+            );
+        }
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
 }

@@ -47,6 +47,7 @@ use std::collections::BTreeMap;
 use serde::Deserialize;
 
 use crate::error::HarnessError;
+use crate::limits::MAX_DEMOS;
 use crate::rollout::RolloutConfig;
 
 /// The policy a variant uses when it names none.
@@ -268,8 +269,12 @@ fn non_empty<T>(field: &str, v: &[T]) -> Result<(), HarnessError> {
 }
 
 fn check_demos(field: &str, v: &[usize]) -> Result<(), HarnessError> {
-    match v.iter().find(|&&n| n == 0) {
-        Some(_) => Err(field_err(field, 0, "demo counts >= 1")),
+    match v.iter().find(|&&n| !(1..=MAX_DEMOS).contains(&n)) {
+        Some(&n) => Err(field_err(
+            field,
+            n,
+            format!("demo counts in 1 ..= {MAX_DEMOS}"),
+        )),
         None => Ok(()),
     }
 }
@@ -340,5 +345,31 @@ mod tests {
         assert!(e.contains("variant[0].label"), "{e}");
         let e = err("[eval]\nepisodes = 0\n[[variant]]\nlabel = \"a\"\n");
         assert!(e.contains("eval.episodes"), "{e}");
+    }
+
+    /// Counts far beyond any real use (typos such as 1e12) fail at parse, naming the field,
+    /// the value and the bound, so `--dry-run` catches them before any compute.
+    #[test]
+    fn huge_counts_fail_at_parse_naming_the_bound() {
+        let with = |demos: &str, eval: &str| {
+            let text = format!(
+                "name = \"t\"\ntasks = [\"reach_target\"]\ndemos = [{demos}]\nseeds = [0]\n\
+                 [eval]\n{eval}\n[[variant]]\nlabel = \"a\"\n"
+            );
+            parse(&text, "t.toml")
+                .and_then(|c| c.validate_structure())
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        };
+        with("10000", "episodes = 100000\nn_envs = 1024").unwrap();
+        let e = with("10001", "").unwrap_err();
+        assert!(
+            e.contains("demos") && e.contains("10001") && e.contains("1 ..= 10000"),
+            "{e}"
+        );
+        let e = with("3", "episodes = 1000000000000").unwrap_err();
+        assert!(e.contains("episodes") && e.contains("1 ..= 100000"), "{e}");
+        let e = with("3", "n_envs = 1025").unwrap_err();
+        assert!(e.contains("n_envs") && e.contains("1 ..= 1024"), "{e}");
     }
 }

@@ -223,6 +223,9 @@ impl RegistryConfig for ActConfig {
     fn batch_size(&self) -> usize {
         self.batch_size
     }
+    fn train_steps(&self) -> u64 {
+        self.train_steps
+    }
     fn inference(&self) -> &ActInference {
         &self.inference
     }

@@ -132,6 +132,9 @@ impl RegistryConfig for BcConfig {
     fn batch_size(&self) -> usize {
         self.batch_size
     }
+    fn train_steps(&self) -> u64 {
+        self.train_steps
+    }
     fn inference(&self) -> &BcInference {
         &self.inference
     }

@@ -271,6 +271,9 @@ impl RegistryConfig for CoaConfig {
     fn batch_size(&self) -> usize {
         self.batch_size
     }
+    fn train_steps(&self) -> u64 {
+        self.train_steps
+    }
     fn effective_batch(&self, _train_samples: usize) -> usize {
         // Every row draws a segment, then a start inside it, with replacement: the batch is
         // never capped by the number of segments.

@@ -321,6 +321,9 @@ impl RegistryConfig for DpConfig {
     fn batch_size(&self) -> usize {
         self.batch_size
     }
+    fn train_steps(&self) -> u64 {
+        self.train_steps
+    }
     fn inference(&self) -> &DpInference {
         &self.inference
     }

@@ -381,6 +381,9 @@ impl RegistryConfig for SegDiffConfig {
     fn batch_size(&self) -> usize {
         self.batch_size
     }
+    fn train_steps(&self) -> u64 {
+        self.train_steps
+    }
     fn inference(&self) -> &SegDiffInference {
         &self.inference
     }

@@ -299,3 +299,31 @@ fn every_policy_resolves_its_profiles_with_the_seed() {
         assert!((p.resolve)("no_such_profile", None, &[], 0).is_err());
     }
 }
+
+/// The registry-wide budget keys are bounded for every policy, and a value out of range is
+/// an error naming the key, the value and the range, at resolution (before any data is read).
+#[test]
+fn every_policy_bounds_its_training_budget() {
+    use segbench_policies::api::{MAX_BATCH_SIZE, MAX_TRAIN_STEPS};
+    for p in POLICIES {
+        let resolve = |k: &str, v: &str| (p.resolve)("quick", None, &[(k.into(), v.into())], 0);
+        resolve("train_steps", &MAX_TRAIN_STEPS.to_string()).unwrap();
+        for bad in ["0", "1000000000000"] {
+            let err = resolve("train_steps", bad).unwrap_err().to_string();
+            assert!(
+                err.contains("train_steps") && err.contains(bad) && err.contains("10000000"),
+                "{}: {err}",
+                p.name
+            );
+        }
+        let too_big = (MAX_BATCH_SIZE + 1).to_string();
+        for bad in ["0", too_big.as_str()] {
+            let err = resolve("batch_size", bad).unwrap_err().to_string();
+            assert!(
+                err.contains("batch_size") && err.contains(bad) && err.contains("65536"),
+                "{}: {err}",
+                p.name
+            );
+        }
+    }
+}
