@@ -97,6 +97,16 @@ pub fn lookup(id: &str) -> Result<&'static TaskEntry, EnvError> {
         })
 }
 
+/// The id a task is recorded under: a registered id for a full id or bare name (a bare name
+/// at its highest version), a `python:<module>:<Class>` plug-in id as given. The one lookup
+/// every command uses, so a plug-in id works wherever a registered one does.
+pub fn canonical_id(id: &str) -> Result<String, EnvError> {
+    if crate::python::is_plugin_id(id) {
+        return Ok(id.to_string());
+    }
+    lookup(id).map(|e| e.id.to_string())
+}
+
 /// Builds the environment for a full id or bare name; `python:<module>:<Class>` builds a
 /// Python plug-in (see [`crate::python`]).
 pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {

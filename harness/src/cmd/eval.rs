@@ -40,12 +40,15 @@ pub fn eval(
     let task = job.task.as_deref().unwrap_or(&ckpt.meta.task);
     let device = candle_core::Device::Cpu;
     let mut policy = ckpt.load(&job.overrides, &device)?;
-    let entry = envs::lookup(task)?;
-    let make = || -> Result<Box<dyn segbench_core::Env>, HarnessError> { Ok((entry.make)()?) };
+    // One lookup for registered ids and `python:` plug-ins alike (issue 21: eval used to
+    // accept registered ids only, so a plug-in sweep failed here after collect and train).
+    let task_id = envs::canonical_id(task)?;
+    let make =
+        || -> Result<Box<dyn segbench_core::Env>, HarnessError> { Ok(envs::make(&task_id)?) };
     let t0 = std::time::Instant::now();
     let records = evaluate(&make, policy.as_mut(), &job.rollout, on_episode)?;
     let info = EvalInfo {
-        task: entry.id.to_string(),
+        task: task_id.clone(),
         policy: policy.name().to_string(),
         checkpoint: ckpt.weights.display().to_string(),
         overrides: job.overrides.iter().cloned().collect(),

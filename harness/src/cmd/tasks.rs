@@ -112,41 +112,65 @@ fn run_expert_inner(
     Ok(ep)
 }
 
-/// The task table.
+/// The task table: every registered task.
 pub fn task_rows() -> Vec<TaskRow> {
+    registered_rows(|_| true)
+}
+
+/// The rows of the registered tasks whose id passes `keep` (only those are built and run).
+fn registered_rows(keep: impl Fn(&str) -> bool) -> Vec<TaskRow> {
     registry::TASKS
         .iter()
+        .filter(|t| keep(t.id))
         .map(|t| {
             let backend = match t.backend {
                 Backend::Native => "native",
                 Backend::Python => "python",
-            }
-            .to_string();
+            };
             let mut row = TaskRow {
                 id: t.id.to_string(),
-                backend,
+                backend: backend.to_string(),
                 max_steps: t.max_episode_steps,
                 obs_dim: None,
                 keyposes: None,
                 note: None,
             };
             match (t.make)() {
-                Ok(mut env) => {
-                    row.obs_dim = Some(env.spec().obs_layout.dim());
-                    match run_expert(env.as_mut(), 0) {
-                        Ok(ep) => {
-                            row.keyposes = extract_keyposes(&ep.actions, &KeyposeConfig::default())
-                                .ok()
-                                .map(|k| k.len())
-                        }
-                        Err(e) => row.note = Some(e.to_string()),
-                    }
-                }
+                Ok(mut env) => describe(env.as_mut(), &mut row),
                 Err(e) => row.note = Some(e.to_string()),
             }
             row
         })
         .collect()
+}
+
+/// The row of a `python:<module>:<Class>` plug-in; an id that cannot be loaded is an error
+/// (naming the module, the class and the Python traceback), not a row.
+pub fn plugin_row(id: &str) -> Result<TaskRow, HarnessError> {
+    let mut env = registry::make(id)?;
+    let mut row = TaskRow {
+        id: id.to_string(),
+        backend: "python plug-in".to_string(),
+        max_steps: env.spec().max_steps,
+        obs_dim: None,
+        keyposes: None,
+        note: None,
+    };
+    describe(env.as_mut(), &mut row);
+    Ok(row)
+}
+
+/// Fills the observation size and the keypose count of the expert's seed-0 demo.
+fn describe(env: &mut dyn Env, row: &mut TaskRow) {
+    row.obs_dim = Some(env.spec().obs_layout.dim());
+    match run_expert(env, 0) {
+        Ok(ep) => {
+            row.keyposes = extract_keyposes(&ep.actions, &KeyposeConfig::default())
+                .ok()
+                .map(|k| k.len())
+        }
+        Err(e) => row.note = Some(e.to_string()),
+    }
 }
 
 /// Expert success over `seeds` seeds (demo seeds 0..seeds) for one task.
@@ -193,13 +217,37 @@ pub fn check_expert(
 /// Lowest expert success rate `segbench tasks --check-experts` accepts.
 pub const EXPERT_FLOOR: f64 = 0.95;
 
-fn print_task_table(only: Option<&[String]>) {
-    println!("| task | backend | horizon | obs dim | keyposes (expert, seed 0) |");
-    println!("|---|---|---:|---:|---:|");
-    for r in task_rows() {
-        if only.is_some_and(|ids| !ids.iter().any(|s| r.id.starts_with(s.as_str()))) {
+/// The rows `segbench tasks` prints: every registered task, or only the `--task` ones. A
+/// listed plug-in id is loaded (an error if it cannot be); a listed name that is neither a
+/// plug-in nor a prefix of a registered id is an error naming the known ids.
+fn selected_rows(only: Option<&[String]>) -> Result<Vec<TaskRow>, HarnessError> {
+    let Some(ids) = only else {
+        return Ok(task_rows());
+    };
+    let mut rows = Vec::new();
+    for id in ids {
+        if segbench_envs::python::is_plugin_id(id) {
+            rows.push(plugin_row(id)?);
             continue;
         }
+        let matching = registered_rows(|t| t.starts_with(id.as_str()));
+        if matching.is_empty() {
+            return Err(segbench_core::EnvError::UnknownTask {
+                id: id.clone(),
+                known: registry::task_ids().into_iter().map(String::from).collect(),
+            }
+            .into());
+        }
+        rows.extend(matching);
+    }
+    Ok(rows)
+}
+
+fn print_task_table(only: Option<&[String]>) -> Result<(), HarnessError> {
+    let rows = selected_rows(only)?;
+    println!("| task | backend | horizon | obs dim | keyposes (expert, seed 0) |");
+    println!("|---|---|---:|---:|---:|");
+    for r in rows {
         let opt = |v: Option<usize>| v.map_or("-".to_string(), |v| v.to_string());
         println!(
             "| {} | {} | {} | {} | {} |{}",
@@ -211,6 +259,7 @@ fn print_task_table(only: Option<&[String]>) {
             r.note.map(|n| format!(" {n}")).unwrap_or_default()
         );
     }
+    Ok(())
 }
 
 /// `segbench tasks [--check-experts] [--seeds N] [--task a,b]`: the task table, or each
@@ -219,8 +268,7 @@ pub fn run(check_experts: bool, seeds: u64, task: Option<&str>) -> Result<(), Ha
     let listed: Option<Vec<String>> =
         task.map(|list| list.split(',').map(|s| s.trim().to_string()).collect());
     if !check_experts {
-        print_task_table(listed.as_deref());
-        return Ok(());
+        return print_task_table(listed.as_deref());
     }
     let selected = listed.unwrap_or_else(|| {
         registry::TASKS

@@ -68,10 +68,7 @@ pub fn slugify(label: &str) -> String {
 
 /// Resolves a task id, naming the sweep field on failure. `python:` plug-in ids pass as given.
 pub(super) fn resolve_task(field: &str, id: &str) -> Result<String, HarnessError> {
-    if segbench_envs::python::is_plugin_id(id) {
-        return Ok(id.to_string());
-    }
-    envs::lookup(id).map(|e| e.id.to_string()).map_err(|_| {
+    envs::canonical_id(id).map_err(|_| {
         field_err(
             field,
             id,

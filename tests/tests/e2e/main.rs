@@ -6,6 +6,8 @@
 
 mod baselines_reach;
 #[cfg(feature = "python")]
+mod plugin_sweep;
+#[cfg(feature = "python")]
 mod robomimic_import;
 #[cfg(feature = "python")]
 mod robosuite_lift;

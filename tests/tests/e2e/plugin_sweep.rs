@@ -1,0 +1,79 @@
+//! A sweep on a Python plug-in task, end to end (issue 21): `python:<module>:<Class>` ids go
+//! through the same lookup as registered ones in collect, train, eval and the sweep, and come
+//! out as their own table column. The task is the toy plug-in
+//! `scripts/segbench_py/toy_env.py:PointReach` (a speed-limited point reaching a seeded goal
+//! that is part of the observation); the policy is BC, the cheapest to train. Measured with
+//! exactly this setup on Intel Xeon: 10 / 10. Cost: a few CPU-seconds.
+
+use segbench::sweep::config::parse;
+use segbench::sweep::graph::expand;
+use segbench::sweep::run::{run_sweep, RunOptions};
+
+const POINT: &str = "python:segbench_py.toy_env:PointReach";
+
+#[test]
+fn a_sweep_collects_trains_and_evaluates_on_a_python_plugin() {
+    let dir = tempfile::tempdir().unwrap();
+    let sweep = format!(
+        r#"
+name = "plugin"
+tasks = ["{POINT}"]
+demos = [20]
+seeds = [0]
+[eval]
+episodes = 10
+n_envs = 10
+[defaults.bc]
+profile = "quick"
+train_sets = {{ train_steps = 300 }}
+[[variant]]
+label = "BC"
+policy = "bc"
+"#
+    );
+    let graph = expand(&parse(&sweep, "plugin.toml").unwrap()).unwrap();
+    assert_eq!((graph.trains.len(), graph.evals.len()), (1, 1));
+    let out = dir.path().join("out");
+    let summary = run_sweep(
+        &graph,
+        &sweep,
+        &RunOptions {
+            progress: false,
+            ..RunOptions::new(&out)
+        },
+    )
+    .unwrap();
+    assert!(summary.failed.is_empty(), "{:?}", summary.failed);
+
+    let (table, res) = segbench::cmd::table::write_tables(&out).unwrap();
+    assert_eq!(res.tasks, [POINT]);
+    assert_eq!(res.records.len(), 1);
+    let r = &res.records[0];
+    assert_eq!(r.episodes, 10);
+    eprintln!("BC on {POINT}: {} / {}", r.successes, r.episodes);
+    assert!(r.successes >= 8, "BC on {POINT}: {} / 10", r.successes);
+    assert_eq!(table.rows.len(), 1);
+}
+
+/// `segbench tasks --task ID` builds a named plug-in and prints its row; an id that cannot be
+/// loaded, and a name that matches no registered task, are errors (they used to print an empty
+/// table and exit 0).
+#[test]
+fn the_task_table_lists_a_named_plugin_and_refuses_unknown_ids() {
+    let row = segbench::cmd::tasks::plugin_row(POINT).unwrap();
+    assert_eq!(
+        (row.id.as_str(), row.max_steps, row.obs_dim, row.keyposes),
+        (POINT, 60, Some(6), Some(1))
+    );
+    let err = segbench::cmd::tasks::plugin_row("python:segbench_py.toy_env:Nope")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("Nope") && err.contains("PointReach"), "{err}");
+    let err = segbench::cmd::tasks::run(false, 1, Some("no_such_task"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("no_such_task") && err.contains("reach_target-v0"),
+        "{err}"
+    );
+}
