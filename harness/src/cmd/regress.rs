@@ -1,13 +1,18 @@
 //! `segbench regress`: the arguments and the printed comparison around
-//! [`crate::regress::regress`]; fails on a DROP or MISSING cell, and runs one worker of a
-//! `--jobs n` run when called with the hidden `--worker i/n`.
+//! [`crate::regress::regress`]; fails on a DROP or MISSING cell, prints the gate's rule and
+//! power with `--explain` (no compute), and runs one worker of a `--jobs n` run when called
+//! with the hidden `--worker i/n`.
 
 use std::path::PathBuf;
 
 use crate::error::HarnessError;
-use crate::regress::compare::count_cell;
+use crate::regress::compare::{check_confidence, count_cell};
+use crate::regress::power::explain_lines;
 use crate::regress::workers::run_worker;
-use crate::regress::{command_line, regress, Existing, RegressOptions, Status, DEFAULT_CONFIDENCE};
+use crate::regress::{
+    command_line, parse_injection, read_reference, regress, Existing, Injection, RegressOptions,
+    Status, DEFAULT_CONFIDENCE,
+};
 
 /// `segbench regress` arguments.
 #[derive(Debug, Clone, clap::Args)]
@@ -33,9 +38,22 @@ pub struct RegressArgs {
     /// When the output directory already holds a sweep's results: delete them first.
     #[arg(long)]
     pub fresh: bool,
-    /// One-sided confidence of the per-cell drop test, in (0.5, 1).
+    /// Family-wise confidence of the drop test over all cells (Holm), in (0.5, 1): the
+    /// chance that an unchanged policy fails the gate is at most 1 - confidence.
     #[arg(long, default_value_t = DEFAULT_CONFIDENCE)]
     pub confidence: f64,
+    /// Print the gate's rule and each reference cell's exact power to catch a 15-point
+    /// drop, then stop (runs nothing).
+    #[arg(long, conflicts_with_all = ["update", "worker"])]
+    pub explain: bool,
+    /// Deliberate regression for testing the gate: an inference override VARIANT:KEY=VALUE
+    /// applied to one variant before the run (repeatable), e.g. `SegDiff:mode=rand`.
+    #[arg(long, value_name = "VARIANT:KEY=VALUE")]
+    pub inject: Vec<String>,
+    /// Reuse the datasets and trained models of an earlier run of this sweep (its output
+    /// directory), so only the evaluations run.
+    #[arg(long, value_name = "DIR")]
+    pub models_from: Option<PathBuf>,
     /// Worker processes running the sweep side by side (each single-threaded). The results
     /// do not depend on it.
     #[arg(long, default_value_t = 1)]
@@ -47,13 +65,21 @@ pub struct RegressArgs {
 
 /// `segbench regress ...`: prints the comparison; fails on a DROP or MISSING cell.
 pub fn run(args: &RegressArgs, threads: usize) -> Result<(), HarnessError> {
+    let inject: Vec<Injection> = args
+        .inject
+        .iter()
+        .map(|s| parse_injection(s))
+        .collect::<Result<_, _>>()?;
     if let Some(w) = &args.worker {
         let out = args.out.clone().ok_or_else(|| HarnessError::Invalid {
             what: "--worker".into(),
             value: w.clone(),
             accepted: "only with --out (set by `segbench regress --jobs n`)".into(),
         })?;
-        return run_worker(&args.sweep, &out, w);
+        return run_worker(&args.sweep, &out, w, &inject);
+    }
+    if args.explain {
+        return explain(args);
     }
     if args.jobs == 0 {
         return Err(HarnessError::Invalid {
@@ -81,6 +107,8 @@ pub fn run(args: &RegressArgs, threads: usize) -> Result<(), HarnessError> {
         threads,
         exe: std::env::current_exe().ok(),
         progress: true,
+        inject,
+        models_from: args.models_from.clone(),
     };
     let o = regress(&opts)?;
     println!();
@@ -139,7 +167,7 @@ pub fn run(args: &RegressArgs, threads: usize) -> Result<(), HarnessError> {
         value: list.join("; "),
         accepted: format!(
             "every reference cell present and none significantly below its reference rate \
-             (one-sided {:.0}% per cell); if the change is intended, regenerate the reference \
+             (Holm's rule at family-wise {:.0}% confidence); if the change is intended, regenerate the reference \
              with `{}` and commit it",
             100.0 * o.report.confidence,
             command_line(
@@ -149,4 +177,41 @@ pub fn run(args: &RegressArgs, threads: usize) -> Result<(), HarnessError> {
             )
         ),
     })
+}
+
+/// `segbench regress --explain`: the rule and the power of the reference's cells.
+fn explain(args: &RegressArgs) -> Result<(), HarnessError> {
+    let alpha = 1.0 - check_confidence(args.confidence)?;
+    let r = read_reference(&args.reference)?;
+    println!(
+        "gate {} ({} cells, reference {}, made {} on {})",
+        args.sweep.display(),
+        r.cells.len(),
+        args.reference.display(),
+        r.meta.get("date").map(String::as_str).unwrap_or("?"),
+        r.meta
+            .get("cpu")
+            .or_else(|| r.meta.get("machine"))
+            .map(String::as_str)
+            .unwrap_or("an unrecorded machine")
+    );
+    for l in explain_lines(&r.cells, alpha) {
+        println!("{l}");
+    }
+    let paired = r.cells.iter().filter(|c| c.outcomes.is_some()).count();
+    if paired < r.cells.len() {
+        println!(
+            "- {} of {} reference cells have no per-episode outcomes (older layout): they are \
+             checked with the unpaired test, whose power is lower than shown; regenerate with \
+             `{}`",
+            r.cells.len() - paired,
+            r.cells.len(),
+            command_line(
+                &args.sweep.display().to_string(),
+                &args.reference.display().to_string(),
+                true
+            )
+        );
+    }
+    Ok(())
 }

@@ -1,14 +1,22 @@
-//! The per-cell comparison of a run with its reference: DROP / ok / improved / MISSING /
-//! new, by a one-sided test on the difference of two binomial rates (Newcombe's hybrid score
-//! interval from both cells' Wilson intervals), and its Markdown tables.
+//! The per-cell comparison of a run with its reference (DROP / ok / improved / MISSING /
+//! new) and its Markdown tables.
+//!
+//! Each cell present on both sides gets a one-sided p-value of "this run is worse": the exact
+//! paired test ([`super::exact::mcnemar_drop_p`]) when both sides kept per-episode outcomes of
+//! the same evaluation seeds, else (a legacy reference, or different seeds) the unpaired test
+//! given by Newcombe's hybrid score interval of the rate difference, inverted to the
+//! confidence at which its upper bound reaches zero. The cells are one family: Holm's rule at
+//! family-wise level `1 - confidence` decides which p-values are DROPs, so adding cells does
+//! not add false alarms. Improvements are found the same way with the opposite p-values.
 
 use std::collections::{HashMap, HashSet};
 
+use super::exact::{holm, mcnemar_drop_p};
 use super::reference::{CellCount, CellId};
 use crate::error::HarnessError;
 use crate::stats::{normal_quantile, rate_diff_interval};
 
-/// Default one-sided confidence of the per-cell drop test.
+/// Default family-wise confidence of the drop test (family-wise false-alarm rate 5%).
 pub const DEFAULT_CONFIDENCE: f64 = 0.95;
 
 /// Outcome of one cell.
@@ -45,6 +53,36 @@ impl Status {
     }
 }
 
+/// Which test a cell got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellTest {
+    /// Exact paired test on the same seeds: `lost` episodes solved only by the reference,
+    /// `gained` solved only by this run.
+    Paired {
+        /// Solved by the reference, failed now.
+        lost: usize,
+        /// Failed by the reference, solved now.
+        gained: usize,
+    },
+    /// Newcombe's unpaired interval (no per-episode outcomes on one side, or other seeds).
+    Unpaired,
+}
+
+impl CellTest {
+    /// As printed.
+    pub fn describe(self) -> String {
+        match self {
+            CellTest::Paired { lost, gained } => format!("paired: -{lost} / +{gained}"),
+            CellTest::Unpaired => "unpaired (Newcombe)".into(),
+        }
+    }
+
+    /// Whether every episode had the same outcome on both sides.
+    pub fn identical(self) -> bool {
+        matches!(self, CellTest::Paired { lost: 0, gained: 0 })
+    }
+}
+
 /// One row of the comparison.
 #[derive(Debug, Clone)]
 pub struct Comparison {
@@ -54,9 +92,14 @@ pub struct Comparison {
     pub reference: Option<CellCount>,
     /// This run's count.
     pub current: Option<CellCount>,
-    /// One-sided bounds (lower, upper) of `current - reference` rate, each at the report's
-    /// confidence.
-    pub bounds: Option<(f64, f64)>,
+    /// The test used (cells on both sides only).
+    pub test: Option<CellTest>,
+    /// One-sided p-value that this run is worse.
+    pub p_drop: Option<f64>,
+    /// One-sided p-value that this run is better.
+    pub p_improve: Option<f64>,
+    /// Holm's level this cell's drop p-value was compared with (its rank in the family).
+    pub holm_level: Option<f64>,
     /// The verdict.
     pub status: Status,
 }
@@ -77,7 +120,7 @@ impl Comparison {
 /// A whole comparison.
 #[derive(Debug, Clone)]
 pub struct Report {
-    /// One-sided confidence of each cell's test.
+    /// Family-wise confidence (the family-wise false-alarm rate is `1 - confidence`).
     pub confidence: f64,
     /// Cells in sweep order, then reference-only cells in reference order.
     pub rows: Vec<Comparison>,
@@ -91,18 +134,93 @@ pub fn check_confidence(c: f64) -> Result<f64, HarnessError> {
         Err(HarnessError::Invalid {
             what: "--confidence".into(),
             value: c.to_string(),
-            accepted: "a one-sided confidence level strictly between 0.5 and 1, e.g. 0.95".into(),
+            accepted: "a family-wise confidence level strictly between 0.5 and 1, e.g. 0.95".into(),
         })
     }
 }
 
-/// Compares this run's cells with the reference's at one-sided `confidence`.
+/// One-sided p-value that `cur` is below `refc` from Newcombe's interval: the `1 - c` at
+/// which the one-sided upper bound of `cur - ref` at confidence `c` reaches zero (found by
+/// bisection; the bound widens monotonically with `c`). 1 when `cur` is not below.
+pub fn newcombe_drop_p(refc: &CellCount, cur: &CellCount) -> f64 {
+    if cur.rate() >= refc.rate() {
+        return 1.0;
+    }
+    let hi = |c: f64| {
+        rate_diff_interval(
+            refc.successes,
+            refc.episodes,
+            cur.successes,
+            cur.episodes,
+            normal_quantile(c),
+        )
+        .1
+    };
+    let (mut lo_c, mut hi_c) = (0.5, 1.0 - 1e-12);
+    if hi(hi_c) < 0.0 {
+        return 1.0 - hi_c;
+    }
+    for _ in 0..80 {
+        let mid = 0.5 * (lo_c + hi_c);
+        if hi(mid) < 0.0 {
+            lo_c = mid;
+        } else {
+            hi_c = mid;
+        }
+    }
+    1.0 - 0.5 * (lo_c + hi_c)
+}
+
+/// The test of one cell present on both sides: (test, p of a drop, p of an improvement).
+fn test_cell(r: &CellCount, c: &CellCount) -> (CellTest, f64, f64) {
+    match (&r.outcomes, &c.outcomes) {
+        (Some(a), Some(b)) if a.pairs_with(b) => {
+            let lost = a
+                .success
+                .iter()
+                .zip(&b.success)
+                .filter(|(x, y)| **x && !**y)
+                .count();
+            let gained = a
+                .success
+                .iter()
+                .zip(&b.success)
+                .filter(|(x, y)| !**x && **y)
+                .count();
+            (
+                CellTest::Paired { lost, gained },
+                mcnemar_drop_p(lost, gained),
+                mcnemar_drop_p(gained, lost),
+            )
+        }
+        _ => (
+            CellTest::Unpaired,
+            newcombe_drop_p(r, c),
+            newcombe_drop_p(c, r),
+        ),
+    }
+}
+
+/// Holm's level of each p-value (its rank's `alpha / (m - rank)`).
+fn holm_levels(p: &[f64], alpha: f64) -> Vec<f64> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| p[a].total_cmp(&p[b]).then(a.cmp(&b)));
+    let mut levels = vec![alpha; m];
+    for (rank, &i) in order.iter().enumerate() {
+        levels[i] = alpha / (m - rank) as f64;
+    }
+    levels
+}
+
+/// Compares this run's cells with the reference's; `confidence` is family-wise over the
+/// cells present on both sides (Holm).
 pub fn compare(
     reference: &[CellCount],
     current: &[CellCount],
     confidence: f64,
 ) -> Result<Report, HarnessError> {
-    let z = normal_quantile(check_confidence(confidence)?);
+    let alpha = 1.0 - check_confidence(confidence)?;
     let by_id: HashMap<&CellId, &CellCount> = reference.iter().map(|c| (&c.id, c)).collect();
     let current_ids: HashSet<&CellId> = current.iter().map(|c| &c.id).collect();
     let mut rows = Vec::new();
@@ -112,29 +230,45 @@ pub fn compare(
                 id: c.id.clone(),
                 reference: None,
                 current: Some(c.clone()),
-                bounds: None,
+                test: None,
+                p_drop: None,
+                p_improve: None,
+                holm_level: None,
                 status: Status::New,
             },
             Some(r) => {
-                let (lo, hi) =
-                    rate_diff_interval(r.successes, r.episodes, c.successes, c.episodes, z);
-                let status = if hi < 0.0 {
-                    Status::Drop
-                } else if lo > 0.0 {
-                    Status::Improved
-                } else {
-                    Status::Ok
-                };
+                let (test, p_drop, p_improve) = test_cell(r, c);
                 Comparison {
                     id: c.id.clone(),
                     reference: Some((*r).clone()),
                     current: Some(c.clone()),
-                    bounds: Some((lo, hi)),
-                    status,
+                    test: Some(test),
+                    p_drop: Some(p_drop),
+                    p_improve: Some(p_improve),
+                    holm_level: None,
+                    status: Status::Ok,
                 }
             }
         };
         rows.push(row);
+    }
+    // Holm over the family of compared cells, once for drops and once for improvements.
+    let family: Vec<usize> = (0..rows.len())
+        .filter(|&i| rows[i].p_drop.is_some())
+        .collect();
+    let drops: Vec<f64> = family.iter().filter_map(|&i| rows[i].p_drop).collect();
+    let gains: Vec<f64> = family.iter().filter_map(|&i| rows[i].p_improve).collect();
+    let (drop_hit, gain_hit) = (holm(&drops, alpha), holm(&gains, alpha));
+    let levels = holm_levels(&drops, alpha);
+    for (k, &i) in family.iter().enumerate() {
+        rows[i].holm_level = Some(levels[k]);
+        rows[i].status = if drop_hit[k] {
+            Status::Drop
+        } else if gain_hit[k] {
+            Status::Improved
+        } else {
+            Status::Ok
+        };
     }
     for r in reference {
         if !current_ids.contains(&r.id) {
@@ -142,7 +276,10 @@ pub fn compare(
                 id: r.id.clone(),
                 reference: Some(r.clone()),
                 current: None,
-                bounds: None,
+                test: None,
+                p_drop: None,
+                p_improve: None,
+                holm_level: None,
                 status: Status::Missing,
             });
         }
@@ -187,27 +324,28 @@ impl Report {
     }
 
     fn table_of<'a>(&self, rows: impl Iterator<Item = &'a Comparison>) -> String {
-        let pc = 100.0 * self.confidence;
-        let mut s = format!(
-            "| task | variant | demos | seed | reference | current | Δ (points) | {pc:.0}% bounds of Δ | config | status |\n\
-             |---|---|---:|---:|---:|---:|---:|---:|---|---|\n"
+        let mut s = String::from(
+            "| task | variant | demos | seed | reference | current | Δ (points) | test | p (drop) | Holm level | config | status |\n\
+             |---|---|---:|---:|---:|---:|---:|---|---:|---:|---|---|\n",
         );
+        let num = |x: Option<f64>| match x {
+            Some(p) if p < 1e-4 => format!("{p:.1e}"),
+            Some(p) => format!("{p:.4}"),
+            None => "—".into(),
+        };
         for r in rows {
             let delta = match (&r.reference, &r.current) {
                 (Some(a), Some(b)) => signed_pp(b.rate() - a.rate()),
                 _ => "—".into(),
             };
-            let bounds = r
-                .bounds
-                .map(|(lo, hi)| format!("[{}, {}]", signed_pp(lo), signed_pp(hi)))
-                .unwrap_or_else(|| "—".into());
+            let test = r.test.map(CellTest::describe).unwrap_or_else(|| "—".into());
             let config = match r.config_changed() {
                 Some(true) => "changed",
                 Some(false) => "same",
                 None => "—",
             };
             s.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 r.id.task,
                 r.id.variant.replace('|', "\\|"),
                 r.id.n_demos,
@@ -215,7 +353,9 @@ impl Report {
                 count_cell(r.reference.as_ref()),
                 count_cell(r.current.as_ref()),
                 delta,
-                bounds,
+                test,
+                num(r.p_drop),
+                num(r.holm_level),
                 config,
                 r.status.label()
             ));
@@ -225,14 +365,18 @@ impl Report {
 
     /// The Markdown table of every cell, with a legend.
     pub fn markdown(&self) -> String {
-        let pc = 100.0 * self.confidence;
+        let alpha = ((1.0 - self.confidence) * 1e9).round() / 1e9;
         let mut s = self.table_of(self.rows.iter());
         s.push_str(&format!(
-            "\nΔ: current minus reference success rate. Bounds: one-sided {pc:.0}% bounds of Δ \
-             (Newcombe's hybrid score interval from both cells' Wilson intervals). DROP: upper \
-             bound below 0 (fails); improved: lower bound above 0; MISSING: in the reference, \
-             not in this sweep (fails); new: not in the reference (unchecked). config: whether \
-             the evaluation's content key (resolved training config, dataset, inference \
+            "\nΔ: current minus reference success rate. test: `paired` compares episode i of \
+             both sides (same env seed); -lost / +gained count the episodes solved by only one \
+             side, and p (drop) is the exact one-sided McNemar p-value P(Bin(lost + gained, \
+             1/2) >= lost); `unpaired` (a side without per-episode outcomes) inverts \
+             Newcombe's interval. DROP: rejected by Holm's rule at family-wise level {alpha} \
+             over the cells above (each p compared with its Holm level); fails. improved: the \
+             same rule on the opposite p-values. MISSING: in the reference, not in this sweep \
+             (fails); new: not in the reference (unchecked). config: whether the \
+             evaluation's content key (resolved training config, dataset, inference \
              overrides, rollout) matches the reference's.\n"
         ));
         s
@@ -250,32 +394,89 @@ impl Report {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::regress::reference::tests::cell;
+    use crate::regress::reference::tests::{cell, paired};
+
+    fn statuses(r: &Report) -> Vec<(&str, Status)> {
+        r.rows
+            .iter()
+            .map(|c| (c.id.variant.as_str(), c.status))
+            .collect()
+    }
 
     #[test]
-    fn drops_improvements_missing_and_new() {
+    fn paired_cells_use_only_discordant_episodes() {
+        // 20 episodes; the current side loses episodes 0..6 and gains none: p = 2^-6.
+        let reference = paired("a", "SegDiff", "11111111110000000000");
+        let current = paired("a", "SegDiff", "00000011110000000000");
+        let r = compare(&[reference.clone()], &[current], 0.95).unwrap();
+        assert_eq!(
+            r.rows[0].test,
+            Some(CellTest::Paired { lost: 6, gained: 0 })
+        );
+        assert!((r.rows[0].p_drop.unwrap() - 1.0 / 64.0).abs() < 1e-12);
+        assert_eq!(r.rows[0].status, Status::Drop);
+        // The same counts (10/20 -> 4/20) with outcomes swapped around: 6 lost and 0 gained
+        // is a drop, 8 lost and 2 gained is weaker evidence (p = 56/1024 > 0.05).
+        let shuffled = paired("a", "SegDiff", "00110000001100000000");
+        let r = compare(&[reference.clone()], &[shuffled], 0.95).unwrap();
+        assert_eq!(
+            r.rows[0].test,
+            Some(CellTest::Paired { lost: 8, gained: 2 })
+        );
+        assert_eq!(r.rows[0].status, Status::Ok);
+        // Identical outcomes: nothing to see, whatever the rate.
+        let r = compare(&[reference.clone()], &[reference.clone()], 0.95).unwrap();
+        assert!(r.rows[0].test.unwrap().identical());
+        assert_eq!(r.rows[0].p_drop, Some(1.0));
+        assert!(!r.failed());
+        // Other seeds: no pairing, the unpaired fallback.
+        let mut other = reference.clone();
+        other.outcomes.as_mut().unwrap().seed_base = 7;
+        let r = compare(&[reference], &[other], 0.95).unwrap();
+        assert_eq!(r.rows[0].test, Some(CellTest::Unpaired));
+    }
+
+    #[test]
+    fn holm_makes_the_family_wise_rule() {
+        // Two cells, each p = 2^-5 = 0.031: alone each is a drop at 0.05, but the smaller is
+        // compared with 0.025 under Holm, so neither is.
+        let r5 = "11111000000000000000";
+        let c5 = "00000000000000000000";
+        let reference = vec![paired("a", "X", r5), paired("b", "X", r5)];
+        let current = vec![paired("a", "X", c5), paired("b", "X", c5)];
+        let r = compare(&reference, &current, 0.95).unwrap();
+        assert_eq!(r.count(Status::Drop), 0);
+        assert!((r.rows[0].holm_level.unwrap() - 0.025).abs() < 1e-12);
+        let r = compare(&reference[..1], &current[..1], 0.95).unwrap();
+        assert_eq!(r.count(Status::Drop), 1);
+        // A strong drop beside a weak one: the strong one is rejected at alpha / 2, then the
+        // weak one is compared with alpha itself.
+        let r6 = "11111100000000000000";
+        let reference = vec![paired("a", "X", r6), paired("b", "X", r5)];
+        let current = vec![paired("a", "X", c5), paired("b", "X", c5)];
+        let r = compare(&reference, &current, 0.95).unwrap();
+        assert_eq!(statuses(&r), [("X", Status::Drop), ("X", Status::Drop)]);
+    }
+
+    #[test]
+    fn unpaired_fallback_missing_and_new() {
         let reference = vec![
-            cell("a", "SegDiff", 9, 10),
+            cell("a", "SegDiff", 90, 100),
             cell("a", "DP", 6, 10),
-            cell("a", "RAND", 1, 10),
+            cell("a", "RAND", 1, 100),
             cell("b", "SegDiff", 10, 10),
             cell("b", "gone", 5, 10),
         ];
         let current = vec![
-            cell("a", "SegDiff", 5, 10),  // 90% -> 50%: significant at 10 a side
-            cell("a", "DP", 3, 10),       // 60% -> 30%: within the noise
-            cell("a", "RAND", 9, 10),     // 10% -> 90%: improved
-            cell("b", "SegDiff", 10, 10), // identical
+            cell("a", "SegDiff", 50, 100), // 90% -> 50% at 100 a side: a drop
+            cell("a", "DP", 3, 10),        // 60% -> 30% at 10 a side: within the noise
+            cell("a", "RAND", 90, 100),    // 1% -> 90%: improved
+            cell("b", "SegDiff", 10, 10),  // identical
             cell("b", "added", 4, 10),
         ];
         let r = compare(&reference, &current, 0.95).unwrap();
-        let st: Vec<(&str, Status)> = r
-            .rows
-            .iter()
-            .map(|c| (c.id.variant.as_str(), c.status))
-            .collect();
         assert_eq!(
-            st,
+            statuses(&r),
             [
                 ("SegDiff", Status::Drop),
                 ("DP", Status::Ok),
@@ -285,6 +486,7 @@ mod tests {
                 ("gone", Status::Missing),
             ]
         );
+        assert!(r.rows[0].test == Some(CellTest::Unpaired));
         assert!(r.failed());
         assert_eq!(
             r.summary(),
@@ -293,26 +495,25 @@ mod tests {
         let fails = r.failures_markdown();
         assert_eq!(fails.lines().count(), 4, "{fails}");
         assert!(
-            fails.contains("| a | SegDiff | 20 | 0 | 9/10 (90.0%) | 5/10 (50.0%) | -40.0 |"),
+            fails.contains("| a | SegDiff | 20 | 0 | 90/100 (90.0%) | 50/100 (50.0%) | -40.0 |"),
             "{fails}"
         );
-        // 60% -> 30% is a drop once both sides have 100 episodes.
-        let r = compare(
-            &[cell("a", "DP", 60, 100)],
-            &[cell("a", "DP", 30, 100)],
-            0.95,
-        )
-        .unwrap();
-        assert_eq!(r.rows[0].status, Status::Drop);
-        // And 90% -> 50% at 10 a side passes at 99.9%.
-        let r = compare(&[cell("a", "S", 9, 10)], &[cell("a", "S", 5, 10)], 0.999).unwrap();
-        assert_eq!(r.rows[0].status, Status::Ok);
-        assert!(!r.failed());
         let e = compare(&[], &[], 1.0).unwrap_err().to_string();
         assert!(
             e.contains("--confidence") && e.contains("between 0.5 and 1"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn newcombe_p_value_inverts_the_interval() {
+        let (a, b) = (cell("a", "S", 60, 100), cell("a", "S", 45, 100));
+        let p = newcombe_drop_p(&a, &b);
+        // At confidence 1 - p the upper bound sits at zero.
+        let (_, hi) = rate_diff_interval(60, 100, 45, 100, normal_quantile(1.0 - p));
+        assert!(hi.abs() < 1e-9, "{p} {hi}");
+        assert!(p > 0.01 && p < 0.05, "{p}");
+        assert_eq!(newcombe_drop_p(&b, &a), 1.0);
     }
 
     #[test]

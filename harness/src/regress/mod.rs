@@ -1,37 +1,49 @@
 //! `segbench regress`: CI's success-rate regression check against a committed reference.
 //!
 //! [`regress`] runs a sweep (by default into a fresh `results/regress/<sweep>`), reads one
-//! (task, variant, demos, seed) cell per evaluation, and compares each cell's success count
-//! with the reference CSV's (`results/reference/<sweep>.csv`). A cell is a DROP when the
-//! current rate is significantly below the reference rate: the one-sided upper bound of
-//! `current - reference` (Newcombe's hybrid score interval built from the Wilson intervals of
-//! both cells, so the episode counts of both sides count) is below zero. With 10 episodes a
-//! side that takes a fall of about 40 points, so only real breakage fails CI; the sweep is
-//! deterministic on one machine, so with unchanged code the reference is reproduced exactly.
-//! `update` rewrites the reference (atomically) from the run. The pieces:
-//! [`reference`](mod@reference) (the CSV and its provenance header),
-//! [`compare`](mod@compare) (the test and the report), [`workers`] (`--jobs N` worker
-//! processes; results do not depend on N). The subcommand is [`crate::cmd::regress`].
+//! (task, variant, demos, seed) cell per evaluation with every episode's outcome, and
+//! compares each cell with the reference CSV's (`results/reference/<sweep>.csv`). Both sides
+//! roll out the same evaluation seeds, so the test is paired and exact (McNemar on the
+//! episodes only one side solved), with Holm's rule making the false-alarm rate family-wise;
+//! a reference without per-episode outcomes falls back to Newcombe's unpaired interval. The
+//! sweep is deterministic on one machine, so with unchanged code the reference is reproduced
+//! episode for episode. `update` rewrites the reference (atomically) from the run, with the
+//! gate's exact power per cell in its header. The pieces: [`reference`](mod@reference) (the
+//! CSV and its provenance header), [`compare`](mod@compare) (the tests and the report),
+//! [`exact`] (binomial tails, McNemar, Holm, power), [`power`] (what the gate can see),
+//! [`inject`] (deliberate regressions and model reuse, to test the gate), [`workers`]
+//! (`--jobs N` worker processes; results do not depend on N). The subcommand is
+//! [`crate::cmd::regress`].
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::atomic::write_atomic;
 use crate::error::{io_err, HarnessError};
-use crate::results::{parse_record, EVAL_INFO, PLAN, REGRESS_REPORT};
-use crate::sweep::graph::{load_sweep, JobGraph};
+use crate::results::{read_result, EvalInfo, EVAL_INFO, PLAN, REGRESS_REPORT};
+use crate::sweep::graph::JobGraph;
 use crate::sweep::keys::short;
 use crate::sweep::status::{eval_status, Status as JobStatus};
 
 pub mod compare;
+pub mod exact;
+pub mod inject;
+pub mod power;
 pub mod reference;
 pub mod workers;
 
-pub use compare::{check_confidence, compare, Comparison, Report, Status, DEFAULT_CONFIDENCE};
-pub use reference::{
-    command_line, parse_reference, read_reference, render_reference, CellCount, CellId, Provenance,
-    Reference, COLUMNS,
+pub use compare::{
+    check_confidence, compare, CellTest, Comparison, Report, Status, DEFAULT_CONFIDENCE,
 };
+pub use inject::{load_sweep_injected, parse_injection, Injection};
+pub use reference::{
+    command_line, parse_reference, read_reference, render_reference, CellCount, CellId, Outcomes,
+    Provenance, Reference, COLUMNS, LEGACY_COLUMNS,
+};
+
+/// This run's cells, written beside the results in the reference format (so a later run
+/// can be checked against exactly this one: `--reference OUT/regress_cells.csv`).
+pub const RUN_CELLS: &str = "regress_cells.csv";
 use reference::{git_commit, machine, sha256_hex, utc_now};
 use workers::{run_graph, run_parallel};
 
@@ -69,6 +81,10 @@ pub struct RegressOptions {
     pub exe: Option<PathBuf>,
     /// Draw progress bars (hidden anyway when stderr is not a terminal).
     pub progress: bool,
+    /// Inference overrides applied to variants before the run (`--inject`).
+    pub inject: Vec<Injection>,
+    /// Reuse the datasets and trained models of an earlier run's output (`--models-from`).
+    pub models_from: Option<PathBuf>,
 }
 
 impl RegressOptions {
@@ -85,6 +101,8 @@ impl RegressOptions {
             threads: 1,
             exe: None,
             progress: false,
+            inject: Vec::new(),
+            models_from: None,
         }
     }
 }
@@ -150,7 +168,22 @@ fn prepare_out(out: &Path, existing: Existing) -> Result<(), HarnessError> {
     }
 }
 
-/// This run's cell counts, one per evaluation of the sweep, in sweep order.
+/// Per-episode outcomes of an evaluation when its seeds run `base, base + 1, ...` in
+/// episode order (the only layout the paired test can line up), else `None`.
+fn outcomes_of(info: &EvalInfo) -> Option<Outcomes> {
+    let base = info.per_episode.first()?.seed;
+    let consecutive = info
+        .per_episode
+        .iter()
+        .enumerate()
+        .all(|(i, e)| e.seed == base.wrapping_add(i as u64));
+    consecutive.then(|| Outcomes {
+        seed_base: base,
+        success: info.per_episode.iter().map(|e| e.success).collect(),
+    })
+}
+
+/// This run's cells, one per evaluation of the sweep, in sweep order.
 pub fn current_cells(graph: &JobGraph, out: &Path) -> Result<Vec<CellCount>, HarnessError> {
     let mut cells = Vec::new();
     for e in &graph.evals {
@@ -162,10 +195,7 @@ pub fn current_cells(graph: &JobGraph, out: &Path) -> Result<Vec<CellCount>, Har
                 accepted: "a finished evaluation of this sweep's configuration".into(),
             });
         }
-        let rec = parse_record(out, &path)?.ok_or_else(|| HarnessError::Format {
-            path: path.display().to_string(),
-            message: "no `sweep_job` block".into(),
-        })?;
+        let info: EvalInfo = read_result(&path)?;
         cells.push(CellCount {
             id: CellId {
                 task: e.task.clone(),
@@ -173,12 +203,36 @@ pub fn current_cells(graph: &JobGraph, out: &Path) -> Result<Vec<CellCount>, Har
                 n_demos: e.n_demos,
                 seed: e.seed,
             },
-            successes: rec.successes,
-            episodes: rec.episodes,
+            successes: info.successes(),
+            episodes: info.per_episode.len(),
             eval_key: short(&e.key).to_string(),
+            outcomes: outcomes_of(&info),
         });
     }
     Ok(cells)
+}
+
+/// The CPU model a reference was made on: its `cpu` line, else (older files) the CPU field
+/// of its `machine` line.
+fn reference_cpu(r: &Reference) -> Option<String> {
+    r.meta.get("cpu").cloned().or_else(|| {
+        r.meta
+            .get("machine")
+            .and_then(|m| m.split(", ").nth(2))
+            .map(str::to_string)
+    })
+}
+
+/// The note printed when the reference was made on another CPU model.
+pub fn cpu_note(reference_cpu: &str, current_cpu: &str) -> String {
+    format!(
+        "the reference was made on `{reference_cpu}`, this run is on `{current_cpu}`: matrix \
+         kernels round differently across CPU models, so the models here are retrained \
+         with other rounding and their episodes are not replays of the reference's. The test \
+         is unchanged (episode-level, paired, nothing widened), so a drop can also be \
+         training noise between two equally good models; if cells fail without a code \
+         change, regenerate the reference on this CPU family (README \"CI regression\")"
+    )
 }
 
 /// Runs the sweep and compares its cells with the reference, or (`update`) rewrites the
@@ -186,7 +240,21 @@ pub fn current_cells(graph: &JobGraph, out: &Path) -> Result<Vec<CellCount>, Har
 /// reference, a reference of another sweep, or a failed job do.
 pub fn regress(opts: &RegressOptions) -> Result<RegressOutcome, HarnessError> {
     let confidence = check_confidence(opts.confidence)?;
-    let (graph, text) = load_sweep(&opts.sweep)?;
+    if opts.update && !opts.inject.is_empty() {
+        return Err(HarnessError::Invalid {
+            what: "--update with --inject".into(),
+            value: opts
+                .inject
+                .iter()
+                .map(Injection::to_string)
+                .collect::<Vec<_>>()
+                .join(", "),
+            accepted: "one of them: a reference is never written from a deliberately broken \
+                       run"
+            .into(),
+        });
+    }
+    let (graph, text) = load_sweep_injected(&opts.sweep, &opts.inject)?;
     let mut notes = Vec::new();
     // Read the reference before spending any compute.
     let reference = if opts.update {
@@ -233,8 +301,13 @@ pub fn regress(opts: &RegressOptions) -> Result<RegressOutcome, HarnessError> {
             }
             _ => {}
         }
+        let here = crate::machine::cpu_model().unwrap_or_else(|| "unknown CPU".into());
+        match reference_cpu(r) {
+            Some(cpu) if cpu != here && !opts.update => notes.push(cpu_note(&cpu, &here)),
+            _ => {}
+        }
         if let Some(sha) = r.meta.get("sweep_sha256") {
-            if sha != &sha256_hex(&text) {
+            if sha != &sha256_hex(&std::fs::read_to_string(&opts.sweep).unwrap_or_default()) {
                 notes.push(format!(
                     "{} changed since the reference was made (cells whose configuration \
                      changed say so in the `config` column)",
@@ -244,7 +317,24 @@ pub fn regress(opts: &RegressOptions) -> Result<RegressOutcome, HarnessError> {
         }
     }
     let out = opts.out.clone().unwrap_or_else(|| default_out(&graph.name));
+    if let Some(from) = &opts.models_from {
+        if from == &out {
+            return Err(HarnessError::Invalid {
+                what: "--models-from".into(),
+                value: from.display().to_string(),
+                accepted: "another directory than the run's --out".into(),
+            });
+        }
+    }
     prepare_out(&out, opts.existing)?;
+    if let Some(from) = &opts.models_from {
+        let n = inject::link_models(&graph, from, &out)?;
+        notes.push(format!(
+            "reused {n} of {} trained model(s) from {}",
+            graph.trains.len(),
+            from.display()
+        ));
+    }
     let t0 = Instant::now();
     if opts.jobs <= 1 {
         run_graph(&graph, &text, &out, opts.progress)?;
@@ -258,25 +348,32 @@ pub fn regress(opts: &RegressOptions) -> Result<RegressOutcome, HarnessError> {
         .map(|r| r.cells.as_slice())
         .unwrap_or(&[]);
     let report = compare(old, &current, confidence)?;
+    let prov = |reference_path: &Path| Provenance {
+        sweep_name: graph.name.clone(),
+        sweep_path: opts.sweep.display().to_string(),
+        reference_path: reference_path.display().to_string(),
+        sweep_sha256: sha256_hex(&std::fs::read_to_string(&opts.sweep).unwrap_or_default()),
+        commit: git_commit(),
+        date: utc_now(),
+        machine: machine(opts.threads),
+        cpu: crate::machine::cpu_model().unwrap_or_else(|| "unknown CPU".into()),
+        gate: power::explain_lines(&current, 1.0 - confidence),
+        rollout: format!(
+            "{} episodes per cell, env seeds {} + i, {} envs in lockstep",
+            graph.rollout.episodes, graph.rollout.seed_base, graph.rollout.n_envs
+        ),
+    };
     if opts.update {
-        let prov = Provenance {
-            sweep_name: graph.name.clone(),
-            sweep_path: opts.sweep.display().to_string(),
-            reference_path: opts.reference.display().to_string(),
-            sweep_sha256: sha256_hex(&text),
-            commit: git_commit(),
-            date: utc_now(),
-            machine: machine(opts.threads),
-            rollout: format!(
-                "{} episodes per cell, env seeds {} + i, {} envs in lockstep",
-                graph.rollout.episodes, graph.rollout.seed_base, graph.rollout.n_envs
-            ),
-        };
         write_atomic(
             &opts.reference,
-            render_reference(&current, &prov)?.as_bytes(),
+            render_reference(&current, &prov(&opts.reference))?.as_bytes(),
         )?;
     }
+    let run_cells = out.join(RUN_CELLS);
+    write_atomic(
+        &run_cells,
+        render_reference(&current, &prov(&run_cells))?.as_bytes(),
+    )?;
     write_atomic(&out.join(REGRESS_REPORT), report.markdown().as_bytes())?;
     Ok(RegressOutcome {
         report,

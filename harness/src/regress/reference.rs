@@ -3,9 +3,12 @@
 //! rollout, commit, UTC date, machine).
 //!
 //! The file is `# key: value` comment lines, then the header [`COLUMNS`], then one row per
-//! (task, variant, demos, seed) cell. Parsing checks what a hand edit could break: field
-//! counts, integers, successes <= episodes, a `rate` that agrees with the counts, hex keys
-//! and duplicate cells.
+//! (task, variant, demos, seed) cell. The last two columns keep every episode's outcome
+//! (`seed_base` and a string of `0`/`1`, episode i from env seed `seed_base + i`) so that a
+//! check can pair episodes; files of the older 8-column layout ([`LEGACY_COLUMNS`], counts
+//! only) still read, and their cells fall back to the unpaired test. Parsing checks what a
+//! hand edit could break: field counts, integers, successes <= episodes, a `rate` that agrees
+//! with the counts, outcomes that agree with both, hex keys and duplicate cells.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -15,7 +18,20 @@ use sha2::{Digest, Sha256};
 use crate::error::HarnessError;
 
 /// Columns of a reference CSV, in order.
-pub const COLUMNS: [&str; 8] = [
+pub const COLUMNS: [&str; 10] = [
+    "task",
+    "variant",
+    "n_demos",
+    "seed",
+    "successes",
+    "episodes",
+    "rate",
+    "eval_key",
+    "seed_base",
+    "outcomes",
+];
+/// Columns of the older layout without per-episode outcomes (still read).
+pub const LEGACY_COLUMNS: [&str; 8] = [
     "task",
     "variant",
     "n_demos",
@@ -67,6 +83,45 @@ pub struct CellCount {
     /// First 16 hex digits of the evaluation's content key (empty when unknown): equal keys
     /// mean the same resolved configuration, rollout and dataset.
     pub eval_key: String,
+    /// Every episode's outcome, when known (a legacy reference has none).
+    pub outcomes: Option<Outcomes>,
+}
+
+/// Per-episode successes of a cell: episode i was rolled out from env seed `seed_base + i`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Outcomes {
+    /// Env seed of episode 0.
+    pub seed_base: u64,
+    /// Success of each episode, in seed order.
+    pub success: Vec<bool>,
+}
+
+impl Outcomes {
+    /// As written in the CSV: one `0` / `1` per episode.
+    pub fn bits(&self) -> String {
+        self.success
+            .iter()
+            .map(|&s| if s { '1' } else { '0' })
+            .collect()
+    }
+
+    /// Parses [`Outcomes::bits`]; `None` for any character other than `0` / `1`.
+    pub fn from_bits(seed_base: u64, bits: &str) -> Option<Outcomes> {
+        let success = bits
+            .chars()
+            .map(|c| match c {
+                '1' => Some(true),
+                '0' => Some(false),
+                _ => None,
+            })
+            .collect::<Option<Vec<bool>>>()?;
+        Some(Outcomes { seed_base, success })
+    }
+
+    /// Whether episode i of both sides started from the same seed (same base and count).
+    pub fn pairs_with(&self, other: &Outcomes) -> bool {
+        self.seed_base == other.seed_base && self.success.len() == other.success.len()
+    }
 }
 
 impl CellCount {
@@ -111,6 +166,7 @@ pub fn parse_reference(text: &str, origin: &str) -> Result<Reference, HarnessErr
     let mut header_seen = false;
     let mut first_seen: HashMap<CellId, usize> = HashMap::new();
     let mut last_line = 0;
+    let mut width = COLUMNS.len();
     for (i, raw) in text.lines().enumerate() {
         let n = i + 1;
         last_line = n;
@@ -134,28 +190,33 @@ pub fn parse_reference(text: &str, origin: &str) -> Result<Reference, HarnessErr
         }
         let fields = split_csv_line(line).map_err(|m| line_err(origin, n, m))?;
         if !header_seen {
-            if fields != COLUMNS {
+            if fields == COLUMNS {
+                width = COLUMNS.len();
+            } else if fields == LEGACY_COLUMNS {
+                width = LEGACY_COLUMNS.len();
+            } else {
                 return Err(line_err(
                     origin,
                     n,
                     format!(
-                        "expected the column header `{}`, found `{line}`",
-                        COLUMNS.join(",")
+                        "expected the column header `{}` (or the older `{}`), found `{line}`",
+                        COLUMNS.join(","),
+                        LEGACY_COLUMNS.join(",")
                     ),
                 ));
             }
             header_seen = true;
             continue;
         }
-        if fields.len() != COLUMNS.len() {
+        if fields.len() != width {
             return Err(line_err(
                 origin,
                 n,
                 format!(
                     "{} fields, expected {} ({})",
                     fields.len(),
-                    COLUMNS.len(),
-                    COLUMNS.join(",")
+                    width,
+                    COLUMNS[..width].join(",")
                 ),
             ));
         }
@@ -222,6 +283,34 @@ pub fn parse_reference(text: &str, origin: &str) -> Result<Reference, HarnessErr
                 format!("column `eval_key`: `{eval_key}` is not a hex key (or empty)"),
             ));
         }
+        let no_outcomes =
+            width < COLUMNS.len() || (fields[8].trim().is_empty() && fields[9].trim().is_empty());
+        let outcomes = if !no_outcomes {
+            let seed_base = int(8)?;
+            let bits = fields[9].trim();
+            let o = Outcomes::from_bits(seed_base, bits).ok_or_else(|| {
+                line_err(
+                    origin,
+                    n,
+                    "column `outcomes`: only `0` and `1` are accepted, one per episode",
+                )
+            })?;
+            let ones = o.success.iter().filter(|&&x| x).count() as u64;
+            if o.success.len() as u64 != episodes || ones != successes {
+                return Err(line_err(
+                    origin,
+                    n,
+                    format!(
+                        "column `outcomes`: {} episodes with {ones} successes, but the counts \
+                         say {successes}/{episodes} (regenerate the file rather than editing it)",
+                        o.success.len()
+                    ),
+                ));
+            }
+            Some(o)
+        } else {
+            None
+        };
         let id = CellId {
             task: fields[0].clone(),
             variant: fields[1].clone(),
@@ -241,6 +330,7 @@ pub fn parse_reference(text: &str, origin: &str) -> Result<Reference, HarnessErr
             successes: successes as usize,
             episodes: episodes as usize,
             eval_key,
+            outcomes,
         });
     }
     if !header_seen {
@@ -286,6 +376,10 @@ pub struct Provenance {
     pub date: String,
     /// Host, cores, CPU model, platform, compute threads.
     pub machine: String,
+    /// CPU model alone (its own header line, compared by `regress`).
+    pub cpu: String,
+    /// Lines describing the gate's test and power (from [`super::power`]), one per line.
+    pub gate: Vec<String>,
     /// The rollout settings in words.
     pub rollout: String,
 }
@@ -344,6 +438,10 @@ pub fn render_reference(cells: &[CellCount], prov: &Provenance) -> Result<String
     line(format!("commit: {}", prov.commit));
     line(format!("date: {}", prov.date));
     line(format!("machine: {}", prov.machine));
+    line(format!("cpu: {}", prov.cpu));
+    for g in &prov.gate {
+        line(g.clone());
+    }
     let mut w = csv::Writer::from_writer(Vec::new());
     let csv_err = |e: csv::Error| HarnessError::Format {
         path: prov.reference_path.clone(),
@@ -360,6 +458,11 @@ pub fn render_reference(cells: &[CellCount], prov: &Provenance) -> Result<String
             c.episodes.to_string(),
             format!("{:.4}", c.rate()),
             c.eval_key.clone(),
+            c.outcomes
+                .as_ref()
+                .map(|o| o.seed_base.to_string())
+                .unwrap_or_default(),
+            c.outcomes.as_ref().map(Outcomes::bits).unwrap_or_default(),
         ])
         .map_err(csv_err)?;
     }
@@ -446,6 +549,17 @@ pub(crate) mod tests {
             successes: s,
             episodes: n,
             eval_key: "0123456789abcdef".into(),
+            outcomes: None,
+        }
+    }
+
+    /// A cell with per-episode outcomes from seed 100000 (`bits`: one `0` / `1` each).
+    pub(crate) fn paired(task: &str, variant: &str, bits: &str) -> CellCount {
+        let o = Outcomes::from_bits(100_000, bits).unwrap();
+        let s = o.success.iter().filter(|&&x| x).count();
+        CellCount {
+            outcomes: Some(o),
+            ..cell(task, variant, s, bits.len())
         }
     }
 
@@ -458,6 +572,8 @@ pub(crate) mod tests {
             commit: "deadbeef".into(),
             date: utc_string(0),
             machine: "test".into(),
+            cpu: "Test CPU".into(),
+            gate: vec!["- power line".into()],
             rollout: "10 episodes".into(),
         }
     }
@@ -468,6 +584,7 @@ pub(crate) mod tests {
             cell("reach_target-v0", "SegDiff", 9, 10),
             // Commas and quotes in labels survive the CSV quoting.
             cell("push_button-v0", "eta=0.5 [mode=rand, \"x\"]", 0, 10),
+            paired("banana-v0", "RAND", "0110"),
         ];
         let text = render_reference(&cells, &prov()).unwrap();
         assert!(text.contains(
@@ -479,6 +596,14 @@ pub(crate) mod tests {
         assert_eq!(r.meta["sweep"], "quick");
         assert_eq!(r.meta["commit"], "deadbeef");
         assert_eq!(r.meta["date"], "1970-01-01T00:00:00Z");
+        assert_eq!(r.meta["cpu"], "Test CPU");
+        assert!(text.contains("banana-v0,RAND,20,0,2,4,0.5000,0123456789abcdef,100000,0110\n"));
+        // The older 8-column layout still reads, without outcomes.
+        let legacy = "task,variant,n_demos,seed,successes,episodes,rate,eval_key\n\
+                      a,S,20,0,9,10,0.9000,ab\n";
+        let r = parse_reference(legacy, "old.csv").unwrap();
+        assert_eq!(r.cells[0].outcomes, None);
+        assert_eq!(r.cells[0].successes, 9);
     }
 
     #[test]
@@ -511,6 +636,23 @@ pub(crate) mod tests {
         );
         let e = err("reach,SegDiff,20,0,9,10,0.9,xyz\n");
         assert!(e.contains("line 3: column `eval_key`"), "{e}");
+        let new_head = format!("{}\n", COLUMNS.join(","));
+        let err10 = |body: &str| {
+            parse_reference(&format!("{new_head}{body}"), "ref.csv")
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err10("a,S,20,0,2,3,0.6667,ab,100000,1101\n");
+        assert!(
+            e.contains("line 2: column `outcomes`: 4 episodes with 3 successes"),
+            "{e}"
+        );
+        let e = err10("a,S,20,0,2,4,0.5000,ab,100000,1101\n");
+        assert!(e.contains("but the counts say 2/4"), "{e}");
+        let e = err10("a,S,20,0,2,4,0.5000,ab,100000,1x10\n");
+        assert!(e.contains("only `0` and `1`"), "{e}");
+        let e = err10("a,S,20,0,2,4,0.5000,ab,-1,1010\n");
+        assert!(e.contains("`seed_base`: `-1`"), "{e}");
         let e = err("");
         assert!(e.contains("no cells"), "{e}");
         let e = parse_reference("# only a comment\ntask,variant,seed\n", "r.csv")

@@ -7,10 +7,11 @@ use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 use std::process::{Command, Stdio};
 
+use super::inject::{load_sweep_injected, Injection};
 use super::RegressOptions;
 use crate::error::{io_err, HarnessError};
 use crate::results::write_plan;
-use crate::sweep::graph::{load_sweep, JobGraph};
+use crate::sweep::graph::JobGraph;
 use crate::sweep::run::{run_sweep, RunOptions};
 
 /// Cost weight of one evaluation episode relative to one training step, for balancing
@@ -114,10 +115,16 @@ pub fn run_graph(
     })
 }
 
-/// Runs worker `worker` (`i/n`) of a `--jobs n` regression run: its part of the sweep.
-pub fn run_worker(sweep: &Path, out: &Path, worker: &str) -> Result<(), HarnessError> {
+/// Runs worker `worker` (`i/n`) of a `--jobs n` regression run: its part of the sweep, with
+/// the parent's injections.
+pub fn run_worker(
+    sweep: &Path,
+    out: &Path,
+    worker: &str,
+    inject: &[Injection],
+) -> Result<(), HarnessError> {
     let (i, n) = parse_worker(worker)?;
-    let (graph, text) = load_sweep(sweep)?;
+    let (graph, text) = load_sweep_injected(sweep, inject)?;
     let parts = partition(&graph, n);
     run_graph(&sub_graph(&graph, &parts[i]), &text, out, false)
 }
@@ -160,8 +167,8 @@ pub fn run_parallel(
             "worker {i}/{n}: {} training job(s) with their evaluations",
             part.len()
         );
-        let mut child = Command::new(exe)
-            .arg("--threads")
+        let mut cmd = Command::new(exe);
+        cmd.arg("--threads")
             .arg(opts.threads.max(1).to_string())
             .arg("regress")
             .arg("--sweep")
@@ -171,7 +178,11 @@ pub fn run_parallel(
             .arg("--out")
             .arg(out)
             .arg("--worker")
-            .arg(format!("{i}/{n}"))
+            .arg(format!("{i}/{n}"));
+        for inj in &opts.inject {
+            cmd.arg("--inject").arg(inj.to_string());
+        }
+        let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

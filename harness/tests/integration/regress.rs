@@ -2,11 +2,16 @@
 //! provenance header, a rerun passes, a reference the run falls significantly below fails
 //! with a table of what dropped, a reference cell the sweep lacks fails, malformed or foreign
 //! references fail before any compute with the line at fault, an existing output directory is
-//! refused unless `--reuse` / `--fresh`, and `--jobs 2` workers reproduce the same counts.
+//! refused unless `--reuse` / `--fresh`, `--jobs 2` workers reproduce the same episodes,
+//! `--explain` prints the rule and power without running, and `--inject` with
+//! `--models-from` re-evaluates the trained models only, with the injected variant's cells
+//! changed and every other cell identical episode for episode.
 
 use std::path::Path;
 
-use segbench::regress::{parse_reference, read_reference, CellCount, COLUMNS};
+use segbench::regress::{
+    parse_reference, read_reference, CellCount, COLUMNS, LEGACY_COLUMNS, RUN_CELLS,
+};
 
 use crate::common::{segbench, text, toy_sweep};
 
@@ -33,8 +38,9 @@ policy = "dp"
     )
 }
 
+/// Writes cells in the older counts-only layout (so these checks use the unpaired test).
 fn write_cells(path: &Path, header: &str, cells: &[CellCount]) {
-    let mut s = format!("{header}{}\n", COLUMNS.join(","));
+    let mut s = format!("{header}{}\n", LEGACY_COLUMNS.join(","));
     for c in cells {
         s.push_str(&format!(
             "{},\"{}\",{},{},{},{},{:.4},{}\n",
@@ -106,7 +112,30 @@ fn update_check_drop_missing_and_workers() {
         .cells
         .iter()
         .all(|c| c.episodes == 4 && c.eval_key.len() == 16));
+    // Every episode's outcome is kept, seeds from the rollout's base.
+    for c in &r.cells {
+        let o = c.outcomes.as_ref().expect("per-episode outcomes");
+        assert_eq!(o.seed_base, 100_000);
+        assert_eq!(o.success.iter().filter(|&&x| x).count(), c.successes);
+    }
+    assert!(r.meta.contains_key("cpu"), "{raw}");
+    assert!(
+        raw.contains("# - rule: per cell, the exact one-sided paired test"),
+        "{raw}"
+    );
     assert!(Path::new(&out).join("regress.md").is_file());
+    assert!(Path::new(&out).join(RUN_CELLS).is_file());
+
+    // --explain reads the reference and prints the rule and each cell's power; no compute.
+    let o = check(&["--explain", "--out", &p("never_explain")]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("Holm's step-down rule over all 3 cells"),
+        "{}",
+        text(&o)
+    );
+    assert!(text(&o).contains("reach_target-v0 / SegDiff / 3 demos / seed 0: 4 episodes"));
+    assert!(!Path::new(&p("never_explain")).exists());
 
     // An output directory with results is refused unless asked to reuse or replace it.
     let o = check(&["--out", &out]);
@@ -122,6 +151,62 @@ fn update_check_drop_missing_and_workers() {
         text(&o)
     );
     assert_eq!(text(&o).matches("| same | ok |").count(), 3, "{}", text(&o));
+    assert_eq!(
+        text(&o).matches("| paired: -0 / +0 |").count(),
+        3,
+        "{}",
+        text(&o)
+    );
+
+    // A deliberate regression, evaluated on the trained models of `out`: the injected
+    // variant's cells change configuration, the others are re-evaluated and identical.
+    let inj_out = p("inject");
+    let o = check(&[
+        "--out",
+        &inj_out,
+        "--models-from",
+        &out,
+        "--inject",
+        "SegDiff:mode=rand",
+    ]);
+    let t = text(&o);
+    assert!(t.contains("reused 2 of 2 trained model(s)"), "{t}");
+    assert!(!t.contains("] train "), "no training may run: {t}");
+    let cells = read_reference(&Path::new(&inj_out).join(RUN_CELLS)).unwrap();
+    let again = |label: &str| {
+        let (a, b) = (
+            r.cells.iter().find(|c| c.id.variant == label).unwrap(),
+            cells.cells.iter().find(|c| c.id.variant == label).unwrap(),
+        );
+        (a.eval_key == b.eval_key, a.outcomes == b.outcomes)
+    };
+    assert_eq!(again("RAND"), (true, true), "{t}");
+    assert_eq!(again("DP (w/o TE)"), (true, true), "{t}");
+    assert!(
+        !again("SegDiff").0,
+        "the injected cell has another key: {t}"
+    );
+    assert!(t.contains("| changed |"), "{t}");
+    // An injected run never becomes a reference; bad injections fail before any compute.
+    let o = check(&[
+        "--out",
+        &p("never2"),
+        "--update",
+        "--inject",
+        "SegDiff:mode=rand",
+    ]);
+    assert!(text(&o).contains("--update with --inject"), "{}", text(&o));
+    let o = check(&["--out", &p("never2"), "--inject", "Nope:mode=rand"]);
+    assert!(
+        text(&o).contains("`Nope`") && text(&o).contains("SegDiff, RAND, DP (w/o TE)"),
+        "{}",
+        text(&o)
+    );
+    let o = check(&["--out", &p("never2"), "--inject", "SegDiff:mode=sideways"]);
+    assert!(!o.status.success(), "{}", text(&o));
+    let o = check(&["--out", &p("never2"), "--models-from", &p("nothing")]);
+    assert!(text(&o).contains("--models-from"), "{}", text(&o));
+    assert!(!Path::new(&p("never2")).exists());
 
     // A reference the run falls far below: every episode of many succeeded there.
     let victim = r
@@ -180,7 +265,7 @@ fn update_check_drop_missing_and_workers() {
     let o = check(&["--out", &fresh_out]);
     assert!(!o.status.success());
     assert!(
-        text(&o).contains("line 2: 7 fields, expected 8"),
+        text(&o).contains("line 2: 7 fields, expected 10"),
         "{}",
         text(&o)
     );
@@ -200,6 +285,10 @@ fn update_check_drop_missing_and_workers() {
     assert!(update2.status.success(), "{}", text(&update2));
     let again = parse_reference(&std::fs::read_to_string(&reference).unwrap(), "ref").unwrap();
     assert_eq!(again.cells, r.cells);
+    assert!(again
+        .cells
+        .iter()
+        .all(|c| matches!(c.outcomes, Some(ref o) if o.seed_base == 100_000)));
     // --fresh replaces a sweep directory, but nothing else.
     let not_sweep = p("not_sweep");
     std::fs::create_dir_all(&not_sweep).unwrap();
