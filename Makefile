@@ -61,18 +61,27 @@ test: fmt-check clippy unit doc
 check-experts: release
 	$(SEGBENCH) tasks --check-experts --seeds 100
 
-# CI regression check (README "CI regression"): run the quick sweep into a fresh
-# results/regress/quick, as REGRESS_JOBS single-threaded worker processes (results do not
-# depend on it), and fail when a cell's success rate is significantly below the committed
-# reference. `make regress-update` regenerates the reference after an intended change (e.g. a
-# new SegDiff quick profile); commit results/reference/quick.csv with that change.
-REGRESS_SWEEP ?= configs/sweeps/quick.toml
-REGRESS_REF ?= results/reference/quick.csv
+# CI regression gate (README "CI regression"): run the gate sweep (cells chosen for power:
+# SegDiff and RAND on package and banana, 200 paired episodes each) into a fresh
+# results/regress/gate, as REGRESS_JOBS single-threaded worker processes (results do not
+# depend on it), and fail when Holm's rule over the exact paired tests finds a cell below the
+# committed reference. `make regress-selftest` then checks the gate on the models just
+# trained: an injected regression (DTE off) must fail it, and re-evaluated unchanged cells
+# must be identical. `make regress-update` regenerates the reference after an intended change
+# (e.g. a new SegDiff quick profile); commit results/reference/gate.csv with that change.
+REGRESS_SWEEP ?= configs/sweeps/gate.toml
+REGRESS_REF ?= results/reference/gate.csv
 REGRESS_JOBS ?= 2
-.PHONY: regress regress-update
+.PHONY: regress regress-update regress-selftest regress-explain
 # NO_BUILD=1 runs the binary already in target/release (CI: the one `make test` built).
 regress: $(if $(NO_BUILD),,release)
 	$(SEGBENCH) regress --sweep $(REGRESS_SWEEP) --reference $(REGRESS_REF) --jobs $(REGRESS_JOBS)
+
+regress-selftest: $(if $(NO_BUILD),,release)
+	SEGBENCH=$(SEGBENCH) REGRESS_SWEEP=$(REGRESS_SWEEP) REGRESS_JOBS=$(REGRESS_JOBS) bash scripts/regress_selftest.sh
+
+regress-explain: $(if $(NO_BUILD),,release)
+	$(SEGBENCH) regress --sweep $(REGRESS_SWEEP) --reference $(REGRESS_REF) --explain
 
 regress-update: release
 	$(SEGBENCH) regress --sweep $(REGRESS_SWEEP) --reference $(REGRESS_REF) --jobs $(REGRESS_JOBS) --update

@@ -45,8 +45,8 @@ pub const LEGACY_COLUMNS: [&str; 8] = [
 /// writes four decimals).
 const RATE_TOLERANCE: f64 = 1e-4;
 /// The sweep and reference of `make regress` / `make regress-update`.
-const MAKE_SWEEP: &str = "configs/sweeps/quick.toml";
-const MAKE_REFERENCE: &str = "results/reference/quick.csv";
+const MAKE_SWEEP: &str = "configs/sweeps/gate.toml";
+const MAKE_REFERENCE: &str = "results/reference/gate.csv";
 
 /// One cell of a regression check.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
