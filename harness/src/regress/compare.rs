@@ -408,7 +408,7 @@ mod tests {
         // 20 episodes; the current side loses episodes 0..6 and gains none: p = 2^-6.
         let reference = paired("a", "SegDiff", "11111111110000000000");
         let current = paired("a", "SegDiff", "00000011110000000000");
-        let r = compare(&[reference.clone()], &[current], 0.95).unwrap();
+        let r = compare(std::slice::from_ref(&reference), &[current], 0.95).unwrap();
         assert_eq!(
             r.rows[0].test,
             Some(CellTest::Paired { lost: 6, gained: 0 })
@@ -418,14 +418,19 @@ mod tests {
         // The same counts (10/20 -> 4/20) with outcomes swapped around: 6 lost and 0 gained
         // is a drop, 8 lost and 2 gained is weaker evidence (p = 56/1024 > 0.05).
         let shuffled = paired("a", "SegDiff", "00110000001100000000");
-        let r = compare(&[reference.clone()], &[shuffled], 0.95).unwrap();
+        let r = compare(std::slice::from_ref(&reference), &[shuffled], 0.95).unwrap();
         assert_eq!(
             r.rows[0].test,
             Some(CellTest::Paired { lost: 8, gained: 2 })
         );
         assert_eq!(r.rows[0].status, Status::Ok);
         // Identical outcomes: nothing to see, whatever the rate.
-        let r = compare(&[reference.clone()], &[reference.clone()], 0.95).unwrap();
+        let r = compare(
+            std::slice::from_ref(&reference),
+            std::slice::from_ref(&reference),
+            0.95,
+        )
+        .unwrap();
         assert!(r.rows[0].test.unwrap().identical());
         assert_eq!(r.rows[0].p_drop, Some(1.0));
         assert!(!r.failed());
