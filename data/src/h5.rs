@@ -24,6 +24,25 @@ pub(crate) fn h5<T>(what: &str, r: hdf5::Result<T>) -> Msg<T> {
     r.map_err(|e| format!("{what}: {e}"))
 }
 
+/// Opens an HDF5 file for reading without HDF5's file lock. Our files are published by an
+/// atomic rename after they are closed, so no reader ever sees one being written and the lock
+/// protects nothing; and it fails spuriously ("unable to lock file, errno = 11") when another
+/// thread spawns a child process while a file is open, since libhdf5 does not open files
+/// close-on-exec and the child's inherited descriptor keeps holding the lock.
+pub(crate) fn open_unlocked(path: &Path) -> hdf5::Result<hdf5::File> {
+    hdf5::File::with_options()
+        .with_fapl(|p| p.file_locking(false))
+        .open(path)
+}
+
+/// Creates (truncates) an HDF5 file without HDF5's file lock (see [`open_unlocked`]); the
+/// caller writes a temporary name unique to its process and renames it when done.
+pub(crate) fn create_unlocked(path: &Path) -> hdf5::Result<hdf5::File> {
+    hdf5::File::with_options()
+        .with_fapl(|p| p.file_locking(false))
+        .create(path)
+}
+
 /// Opens `path` as a robomimic-layout file: an existing, regular, readable HDF5 file with a
 /// `data` group. Returns the file and that group.
 pub(crate) fn open_data(path: &Path) -> Msg<(hdf5::File, hdf5::Group)> {
@@ -35,7 +54,7 @@ pub(crate) fn open_data(path: &Path) -> Msg<(hdf5::File, hdf5::Group)> {
         Ok(m) if !m.is_file() => return Err("not a regular file".into()),
         Ok(_) => {}
     }
-    let file = hdf5::File::open(path).map_err(|e| format!("not a readable HDF5 file ({e})"))?;
+    let file = open_unlocked(path).map_err(|e| format!("not a readable HDF5 file ({e})"))?;
     if !file.link_exists("data") {
         let members = file.member_names().unwrap_or_default();
         return Err(format!(

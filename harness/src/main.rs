@@ -127,22 +127,7 @@ enum Cmd {
         out: Option<PathBuf>,
     },
     /// Run a sweep (collect -> train -> eval jobs); resumable, `--shard i/n` splits it.
-    Sweep {
-        /// Sweep file (configs/sweeps/*.toml).
-        config: PathBuf,
-        /// Output directory (default results/<sweep name>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Run only shard i of n (0-based, e.g. 0/4), split by training-job key.
-        #[arg(long)]
-        shard: Option<String>,
-        /// Print the jobs and whether each is finished; run nothing.
-        #[arg(long)]
-        dry_run: bool,
-        /// Re-run job directories holding results of another configuration.
-        #[arg(long)]
-        replace_stale: bool,
-    },
+    Sweep(segbench::cmd::sweep::SweepArgs),
     /// Success table of a sweep (Markdown to stdout; table.md, table.csv, cells.csv in DIR).
     Table {
         /// Sweep output directory (results/<sweep>).
@@ -265,13 +250,7 @@ fn main() -> Result<()> {
             };
             cmd::eval::run(checkpoint, task, overrides, rollout, out)?
         }
-        Cmd::Sweep {
-            config,
-            out,
-            shard,
-            dry_run,
-            replace_stale,
-        } => cmd::sweep::run(&config, out, shard.as_deref(), dry_run, replace_stale)?,
+        Cmd::Sweep(args) => cmd::sweep::run(&args, threads)?,
         Cmd::Table { dir } => cmd::table::run(&dir)?,
         Cmd::Plot {
             dir,

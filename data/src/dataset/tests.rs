@@ -59,7 +59,8 @@ fn round_trip_is_bit_identical() {
     let demos = vec![demo(0, 7), demo(1, 1), demo(2, 12)];
     let out = write_dataset(&path, &env_args(), &layout(), &demos).unwrap();
     assert_eq!(out, path);
-    assert!(!dir.path().join("nested/dir/demos.hdf5.tmp").exists());
+    let tmp = format!("nested/dir/demos.hdf5.tmp{}", std::process::id());
+    assert!(!dir.path().join(tmp).exists());
     let ds = Dataset::open(&path).unwrap();
     assert_eq!(ds.demo_names, vec!["demo_0", "demo_1", "demo_2"]);
     assert_eq!(ds.layout, layout());
@@ -134,7 +135,9 @@ fn numeric_demo_order_and_masks() {
 fn writer_rejects_bad_demos_and_cleans_up() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("bad.hdf5");
-    let tmp = dir.path().join("bad.hdf5.tmp");
+    let tmp = dir
+        .path()
+        .join(format!("bad.hdf5.tmp{}", std::process::id()));
     {
         let mut w = DatasetWriter::create(&path, &env_args(), &layout()).unwrap();
         assert!(tmp.exists());

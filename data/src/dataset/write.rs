@@ -1,4 +1,4 @@
-//! Writing a dataset: [`DatasetWriter`] streams demos to `<path>.tmp` and renames the file
+//! Writing a dataset: [`DatasetWriter`] streams demos to `<path>.tmp<pid>` and renames the file
 //! into place when finished; [`write_dataset`] writes a list of demos in one call with the
 //! default train/valid masks of [`train_valid_split`].
 
@@ -13,7 +13,7 @@ use crate::h5::{
     demo_index, write_1d, write_2d, write_i64_attr, write_string_attr, write_strings, MAX_NAME_LEN,
 };
 
-/// Writes demos one at a time to `<path>.tmp`; [`DatasetWriter::finish`] adds the totals
+/// Writes demos one at a time to `<path>.tmp<pid>`; [`DatasetWriter::finish`] adds the totals
 /// and masks and renames the file to `path`. Dropping an unfinished writer deletes the
 /// temporary file.
 #[derive(Debug)]
@@ -59,13 +59,15 @@ impl DatasetWriter {
             .file_name()
             .ok_or_else(|| cx.err("path has no file name"))?
             .to_os_string();
-        tmp_name.push(".tmp");
+        // Unique to this process: two sweep shards may collect the same dataset at once, and
+        // each must write its own file (the renames then publish identical content).
+        tmp_name.push(format!(".tmp{}", std::process::id()));
         let tmp_path = path.with_file_name(tmp_name);
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).map_err(DataError::io(parent))?;
         }
         let tcx = Cx(&tmp_path);
-        let file = tcx.h5("creating the file", hdf5::File::create(&tmp_path))?;
+        let file = tcx.h5("creating the file", crate::h5::create_unlocked(&tmp_path))?;
         let data = tcx.h5("creating group `data`", file.create_group("data"))?;
         let env_json = serde_json::to_string_pretty(&serde_json::Value::Object(args))
             .map_err(|e| cx.err(format!("serialising env_args: {e}")))?;

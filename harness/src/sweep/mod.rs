@@ -4,7 +4,8 @@
 //! [`variants`] expands its rows, [`keys`] hashes what determines each job's output,
 //! [`graph`] builds the jobs (so inference-only variants share one trained model),
 //! [`shard`] splits them deterministically across machines, [`status`] reads which are
-//! finished, [`jobs`] runs one of each kind, [`time_left`] estimates the rest, and [`run`]
+//! finished, [`shard_state`] records what happened to each shard's process (`--status`),
+//! [`slurm`] submits the shards as a Slurm array with a dependent collate job, [`jobs`] runs one of each kind, [`time_left`] estimates the rest, and [`run`]
 //! executes a shard, skipping finished jobs and writing every result atomically.
 
 pub mod config;
@@ -13,6 +14,8 @@ pub mod jobs;
 pub mod keys;
 pub mod run;
 pub mod shard;
+pub mod shard_state;
+pub mod slurm;
 pub mod status;
 pub mod time_left;
 pub mod variants;

@@ -17,6 +17,7 @@ use serde::Serialize;
 use super::graph::{EvalNode, JobGraph};
 use super::jobs::{run_collect, run_eval, run_train};
 use super::shard::Shard;
+use super::shard_state;
 use super::status::{
     collect_status, describe_collect, describe_eval, describe_train, eval_status, train_status,
     Status,
@@ -175,6 +176,8 @@ pub fn run_sweep(
     std::fs::create_dir_all(out).map_err(io_err(out))?;
     write_plan(out, graph)?;
     write_atomic(&out.join(SWEEP_COPY), sweep_text.as_bytes())?;
+    // What happened to this shard's process, for `segbench sweep --status`.
+    let record = shard_state::write_started(out, opts.shard)?;
 
     // What is left to do. A collection runs only when a pending training needs it.
     let train_pending: Vec<bool> = train_st.iter().map(|s| *s != Status::Done).collect();
@@ -420,5 +423,6 @@ pub fn run_sweep(
         summary.failed.len(),
         summary.wall_s
     ));
+    shard_state::write_ended(out, opts.shard, record, summary.failed.len())?;
     Ok(summary)
 }

@@ -2,6 +2,7 @@
 //! evaluate in seconds, running the `segbench` binary, and finding result files in a sweep's
 //! output tree. Not every helper is used in every feature set (main.rs allows `dead_code`).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -87,4 +88,39 @@ pub fn files_named(root: &Path, name: &str) -> Vec<PathBuf> {
     walk(root, name, &mut out);
     out.sort();
     out
+}
+
+/// Fields that legitimately differ between runs: wall-clock timings (`*_s`, `*_ms`, counters
+/// such as `sum.sampling_ms`) and the absolute checkpoint path.
+fn is_run_specific(key: &str) -> bool {
+    key == "checkpoint" || key.ends_with("_s") || key.ends_with("_ms")
+}
+
+fn strip_run_specific(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(m) => {
+            m.retain(|k, _| !is_run_specific(k));
+            m.values_mut().for_each(strip_run_specific);
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(strip_run_specific),
+        _ => {}
+    }
+}
+
+/// Every file named `name` under `root`, by path relative to `root`, after `f`.
+pub fn contents<T>(root: &Path, name: &str, f: impl Fn(&Path) -> T) -> BTreeMap<PathBuf, T> {
+    files_named(root, name)
+        .into_iter()
+        .map(|p| (p.strip_prefix(root).unwrap().to_path_buf(), f(&p)))
+        .collect()
+}
+
+/// Every `eval_info.json` under `root`, without its run-specific fields.
+pub fn eval_results(root: &Path) -> BTreeMap<PathBuf, serde_json::Value> {
+    contents(root, "eval_info.json", |p| {
+        let mut j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        strip_run_specific(&mut j);
+        j
+    })
 }

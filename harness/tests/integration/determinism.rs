@@ -3,15 +3,14 @@
 //! identical evaluation results apart from timings and paths, and bit-identical models. This
 //! is what lets `segbench regress` expect an unchanged build to reproduce its reference.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use segbench::sweep::config::parse;
 use segbench::sweep::graph::expand;
 use segbench::sweep::run::{run_sweep, RunOptions};
 
-use crate::common::{files_named, text, toy_sweep};
+use crate::common::{contents, eval_results, text, toy_sweep};
 
 /// A quick-sweep-shaped grid at toy scale: SegDiff (DTE and RAND) and DP (with and without
 /// temporal ensembling) on reach_target, with MLP noise nets of width 32, 30 training steps,
@@ -41,40 +40,6 @@ policy = "dp"
 eval_sets = { temporal_ensembling = false }
 "#,
     )
-}
-
-/// Fields that legitimately differ between runs: wall-clock timings (`*_s`, `*_ms`, counters
-/// such as `sum.sampling_ms`) and the absolute checkpoint path.
-fn is_run_specific(key: &str) -> bool {
-    key == "checkpoint" || key.ends_with("_s") || key.ends_with("_ms")
-}
-
-fn strip_run_specific(v: &mut serde_json::Value) {
-    match v {
-        serde_json::Value::Object(m) => {
-            m.retain(|k, _| !is_run_specific(k));
-            m.values_mut().for_each(strip_run_specific);
-        }
-        serde_json::Value::Array(a) => a.iter_mut().for_each(strip_run_specific),
-        _ => {}
-    }
-}
-
-/// Every file named `name` under `root`, by path relative to `root`, after `f`.
-fn contents<T>(root: &Path, name: &str, f: impl Fn(&Path) -> T) -> BTreeMap<PathBuf, T> {
-    files_named(root, name)
-        .into_iter()
-        .map(|p| (p.strip_prefix(root).unwrap().to_path_buf(), f(&p)))
-        .collect()
-}
-
-fn eval_results(root: &Path) -> BTreeMap<PathBuf, serde_json::Value> {
-    contents(root, "eval_info.json", |p| {
-        let mut j: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
-        strip_run_specific(&mut j);
-        j
-    })
 }
 
 #[test]
