@@ -143,12 +143,13 @@ start() {
 }
 
 stop_pid() {
-  local f=$1 t0=$SECONDS
+  local f=$1 t0=$SECONDS pid
   pid_alive "$f" || return 0
-  kill "$(cat "$f")" 2>/dev/null || true
-  while pid_alive "$f"; do
+  pid=$(cat "$f" 2>/dev/null) || return 0
+  kill "$pid" 2>/dev/null || true
+  while kill -0 "$pid" 2>/dev/null; do
     if [ $((SECONDS - t0)) -ge "$TIMEOUT" ]; then
-      kill -9 "$(cat "$f")" 2>/dev/null || true
+      kill -9 "$pid" 2>/dev/null || true
       break
     fi
     sleep 0.2
