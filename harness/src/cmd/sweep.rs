@@ -18,7 +18,7 @@ pub struct SweepArgs {
     /// Sweep file (configs/sweeps/*.toml).
     #[arg(required_unless_present = "status")]
     pub config: Option<PathBuf>,
-    /// Output directory (default results/<sweep name>).
+    /// Output directory (default `results/<sweep name>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Run only shard i of n (0-based, e.g. 0/4), split by training-job key.
