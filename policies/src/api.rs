@@ -107,6 +107,9 @@ pub struct PolicyEntry {
     /// Checks inference overrides against the policy's inference settings without a
     /// checkpoint (sweep `--dry-run` / expansion, before any compute).
     pub check_overrides: CheckOverridesFn,
+    /// The observation fields a config needs (checked against the task's layout before any
+    /// compute by `train` and by sweeps).
+    pub required_fields: RequiredFieldsFn,
     /// Optional benchmark hooks (`segbench bench policies`): the variants to time and the
     /// PyTorch reference spec of a checkpoint. `None`: the policy is benchmarked with its
     /// stored inference settings (one `default` variant) and no PyTorch reference.
@@ -115,6 +118,72 @@ pub struct PolicyEntry {
 
 /// Checks `key=value` inference overrides on the default inference settings of a profile.
 pub type CheckOverridesFn = fn(&str, &[(String, String)]) -> Result<()>;
+/// The observation fields a resolved `(profile, toml, overrides, seed)` config needs.
+pub type RequiredFieldsFn =
+    fn(&str, Option<&str>, &[(String, String)], u64) -> Result<Vec<FieldNeed>>;
+
+/// An observation field a policy cannot work without: one of `names` (native and robosuite
+/// spellings), `len` values wide.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FieldNeed {
+    /// Accepted names, in order of preference.
+    pub names: &'static [&'static str],
+    /// Width in values.
+    pub len: usize,
+    /// What the policy uses it for (said in the error).
+    pub why: &'static str,
+}
+
+/// The end-effector position (native `eef_pos`, robosuite `robot0_eef_pos`).
+pub const EEF_POS: FieldNeed = FieldNeed {
+    names: &["eef_pos", "robot0_eef_pos"],
+    len: 3,
+    why: "the end-effector position",
+};
+/// The end-effector orientation quaternion (native `eef_quat`, robosuite `robot0_eef_quat`).
+pub const EEF_QUAT: FieldNeed = FieldNeed {
+    names: &["eef_quat", "robot0_eef_quat"],
+    len: 4,
+    why: "the end-effector orientation",
+};
+
+/// Checks that `layout` has every field `policy` needs, before any compute: a missing one is
+/// an error naming the field, what the policy uses it for, and the layout's fields.
+pub fn check_fields(policy: &str, needs: &[FieldNeed], layout: &ObsLayout) -> Result<()> {
+    for need in needs {
+        let found = need
+            .names
+            .iter()
+            .any(|n| layout.field(n).map(|f| f.len == need.len).unwrap_or(false));
+        if !found {
+            let have: Vec<String> = layout
+                .fields
+                .iter()
+                .map(|f| format!("{} ({})", f.name, f.len))
+                .collect();
+            return Err(EngineError::invalid(
+                format!("observation layout for policy `{policy}`"),
+                format!(
+                    "no `{}` field of {} values ({}); the layout has: {}",
+                    need.names.join("` or `"),
+                    need.len,
+                    need.why,
+                    if have.is_empty() {
+                        "no named fields".to_string()
+                    } else {
+                        have.join(", ")
+                    }
+                ),
+                format!(
+                    "a task whose observation names `{}` ({} values); rename the plug-in's \
+                     field or pick a policy that does not need it",
+                    need.names[0], need.len
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
 
 /// What a policy offers `segbench bench policies` beyond training and loading.
 pub struct BenchHooks {
@@ -286,6 +355,7 @@ pub const fn entry<M: RegisteredModel>(about: &'static str) -> PolicyEntry {
         load: load_entry::<M>,
         resolve: resolve_json::<M::Config>,
         check_overrides: check_overrides_entry::<M>,
+        required_fields: required_fields_entry::<M::Config>,
         bench: None,
     }
 }
@@ -327,6 +397,15 @@ fn load_entry<M: RegisteredModel>(
     let model = M::load(weights, device)?;
     let inf = with_overrides(model.config().inference(), overrides)?;
     Ok(Box::new(model.into_runtime(inf)?))
+}
+
+fn required_fields_entry<C: RegistryConfig>(
+    profile: &str,
+    config_toml: Option<&str>,
+    sets: &[(String, String)],
+    seed: u64,
+) -> Result<Vec<FieldNeed>> {
+    Ok(resolve_profile::<C>(profile, config_toml, sets, seed)?.required_fields())
 }
 
 fn check_overrides_entry<M: RegisteredModel>(
@@ -380,6 +459,12 @@ pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
     }
     /// The default inference settings.
     fn inference(&self) -> &Self::Inference;
+    /// The observation fields this config cannot work without (default: none; a policy
+    /// that reads a named field, e.g. the end-effector pose, declares it here so a task
+    /// without it fails before training, not at evaluation).
+    fn required_fields(&self) -> Vec<FieldNeed> {
+        Vec::new()
+    }
     /// The named profile; an unknown name is an error naming it and the known ones.
     fn named_profile(name: &str) -> Result<Self> {
         match Self::PROFILES.iter().find(|(n, _)| *n == name) {

@@ -206,6 +206,23 @@ fn bare_task(id: &str) -> &str {
         .unwrap_or(id)
 }
 
+/// Column headers: the bare task name (`lift_cube`), or the full id (`lift_cube-v1`) where
+/// two versions of one task share the table, so their columns cannot be mistaken.
+pub fn column_names(tasks: &[String]) -> Vec<String> {
+    tasks
+        .iter()
+        .map(|t| {
+            let bare = bare_task(t);
+            let shared = tasks.iter().filter(|o| bare_task(o) == bare).count() > 1;
+            if shared {
+                t.clone()
+            } else {
+                bare.to_string()
+            }
+        })
+        .collect()
+}
+
 /// `mean ± std [lo, hi]` in percent, without `± std` over fewer than two seeds.
 fn format_stat(mean: f64, std: f64, n_seeds: usize, ci: (f64, f64)) -> String {
     let sd = if n_seeds >= 2 {
@@ -236,8 +253,8 @@ impl Table {
     /// The Markdown table, with a legend.
     pub fn markdown(&self) -> String {
         let mut s = String::from("| Method |");
-        for t in &self.tasks {
-            s.push_str(&format!(" {} |", bare_task(t)));
+        for name in column_names(&self.tasks) {
+            s.push_str(&format!(" {name} |"));
         }
         s.push_str(" Avg |\n|---|");
         for _ in &self.tasks {
@@ -440,4 +457,21 @@ pub fn run(dir: &Path) -> Result<(), HarnessError> {
             .join(", ")
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_versions_of_a_task_keep_their_full_ids() {
+        let tasks: Vec<String> = ["lift_cube-v0", "lift_cube-v1", "package-v0", "python:m:C"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        assert_eq!(
+            column_names(&tasks),
+            ["lift_cube-v0", "lift_cube-v1", "package", "python:m:C"]
+        );
+    }
 }

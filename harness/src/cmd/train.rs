@@ -110,6 +110,12 @@ pub fn train(
         ),
         None => None,
     };
+    // The policy's required observation fields, against the dataset's layout, before the
+    // output directory exists or any step runs.
+    let needs = (entry.required_fields)(&job.profile, config_text.as_deref(), &job.sets, job.seed)
+        .map_err(|e| policy_err(&job.policy, e))?;
+    segbench_policies::api::check_fields(&job.policy, &needs, &ds.layout)
+        .map_err(|e| policy_err(&job.policy, e))?;
     let weights = weights_path(&job.out);
     std::fs::create_dir_all(&job.out).map_err(|source| HarnessError::Io {
         path: job.out.display().to_string(),

@@ -3,6 +3,7 @@
 //! shard of several. The pieces: [`config`] parses and validates the sweep file,
 //! [`variants`] expands its rows, [`keys`] hashes what determines each job's output,
 //! [`graph`] builds the jobs (so inference-only variants share one trained model),
+//! [`requirements`] checks each training's policy against its task's observation fields,
 //! [`shard`] splits them deterministically across machines, [`status`] reads which are
 //! finished, [`shard_state`] records what happened to each shard's process (`--status`),
 //! [`slurm`] submits the shards as a Slurm array with a dependent collate job, [`jobs`] runs one of each kind, [`time_left`] estimates the rest, and [`run`]
@@ -12,6 +13,7 @@ pub mod config;
 pub mod graph;
 pub mod jobs;
 pub mod keys;
+pub mod requirements;
 pub mod run;
 pub mod shard;
 pub mod shard_state;

@@ -16,6 +16,7 @@ use serde::Serialize;
 
 use super::graph::{EvalNode, JobGraph};
 use super::jobs::{run_collect, run_eval, run_train};
+use super::requirements;
 use super::shard::Shard;
 use super::shard_state;
 use super::status::{
@@ -169,6 +170,22 @@ pub fn run_sweep(
                 .into(),
         });
     }
+    // Each pending training's policy against its task's observation fields, before any
+    // compute (and in a dry run).
+    let collected: HashSet<&str> = jobs
+        .collects
+        .iter()
+        .filter(|c| c.source.is_none())
+        .map(|c| c.key.as_str())
+        .collect();
+    requirements::check_trainings(
+        jobs.trains
+            .iter()
+            .zip(&train_st)
+            .filter(|(_, s)| **s != Status::Done)
+            .map(|(t, _)| *t),
+        |t| collected.contains(t.collect_key.as_str()),
+    )?;
     if opts.dry_run {
         return Ok(summary);
     }

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::traj::KeyposeConfig;
 
-use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::api::{FieldNeed, InferenceOverrides, Profile, RegistryConfig, EEF_POS, EEF_QUAT};
 use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::{LrScheduleKind, OptimConfig};
@@ -281,6 +281,10 @@ impl RegistryConfig for CoaConfig {
     }
     fn inference(&self) -> &CoaInference {
         &self.inference
+    }
+    fn required_fields(&self) -> Vec<FieldNeed> {
+        // The proprio token and the stop rule compare actions with the end-effector pose.
+        vec![EEF_POS, EEF_QUAT]
     }
 }
 

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::traj::AweConfig;
 
-use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::api::{FieldNeed, InferenceOverrides, Profile, RegistryConfig, EEF_POS, EEF_QUAT};
 use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::OptimConfig;
@@ -326,6 +326,14 @@ impl RegistryConfig for DpConfig {
     }
     fn inference(&self) -> &DpInference {
         &self.inference
+    }
+    fn required_fields(&self) -> Vec<FieldNeed> {
+        // AWE selects waypoints on the observed end-effector path; plain DP reads no field.
+        if self.awe.is_some() {
+            vec![EEF_POS, EEF_QUAT]
+        } else {
+            Vec::new()
+        }
     }
 }
 

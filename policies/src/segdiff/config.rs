@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::traj::{Interpolation, KeyposeConfig};
 
-use crate::api::{InferenceOverrides, Profile, RegistryConfig};
+use crate::api::{FieldNeed, InferenceOverrides, Profile, RegistryConfig, EEF_POS};
 use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::OptimConfig;
@@ -386,6 +386,10 @@ impl RegistryConfig for SegDiffConfig {
     }
     fn inference(&self) -> &SegDiffInference {
         &self.inference
+    }
+    fn required_fields(&self) -> Vec<FieldNeed> {
+        // The policy measures arrival at keyposes and DTE's buffer distances from it.
+        vec![EEF_POS]
     }
 }
 

@@ -77,3 +77,48 @@ fn the_task_table_lists_a_named_plugin_and_refuses_unknown_ids() {
         "{err}"
     );
 }
+
+/// A policy's required observation fields are checked before any compute (issue 21): CoA
+/// and DP+AWE read the end-effector orientation, which the toy plug-in does not have, so a
+/// sweep training them on it fails at `--dry-run`, naming the field and the task's layout,
+/// and writes nothing.
+#[test]
+fn a_policy_needing_a_field_the_plugin_lacks_fails_before_compute() {
+    let dir = tempfile::tempdir().unwrap();
+    for (policy, profile) in [("coa", "quick"), ("dp", "quick_awe")] {
+        let sweep = format!(
+            r#"
+name = "needs"
+tasks = ["{POINT}"]
+demos = [5]
+seeds = [0]
+[[variant]]
+label = "X"
+policy = "{policy}"
+profile = "{profile}"
+"#
+        );
+        let graph = expand(&parse(&sweep, "needs.toml").unwrap()).unwrap();
+        let out = dir.path().join(policy);
+        for dry_run in [true, false] {
+            let err = run_sweep(
+                &graph,
+                &sweep,
+                &RunOptions {
+                    progress: false,
+                    dry_run,
+                    ..RunOptions::new(&out)
+                },
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(
+                err.contains("`eef_quat` or `robot0_eef_quat` field of 4 values")
+                    && err.contains("eef_pos (3), goal (3)")
+                    && err.contains(policy),
+                "{policy} / {profile}: {err}"
+            );
+            assert!(!out.exists(), "nothing may be written: {err}");
+        }
+    }
+}
