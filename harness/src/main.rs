@@ -43,6 +43,15 @@ enum Cmd {
         #[arg(long)]
         task: Option<String>,
     },
+    /// Check a task (native or `python:<module>:<Class>`) against the environment contract:
+    /// determinism, seed sensitivity, misuse errors, horizon, expert success, keyposes.
+    CheckTask {
+        /// Task id (versioned or bare name, or a plug-in id).
+        id: String,
+        /// Expert seeds (demo seeds 0..N).
+        #[arg(long, default_value_t = 20)]
+        seeds: u64,
+    },
     /// Collect scripted-expert demonstrations into a robomimic-layout HDF5 file.
     Collect {
         /// Task id (versioned or bare name).
@@ -189,6 +198,7 @@ fn main() -> Result<()> {
         .build_global()
         .context("configuring the thread pool")?;
     match cli.cmd {
+        Cmd::CheckTask { id, seeds } => cmd::check_task::run(&id, seeds)?,
         Cmd::Tasks {
             check_experts,
             seeds,

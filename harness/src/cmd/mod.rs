@@ -6,6 +6,7 @@
 //! check, benchmarks, the results layout) in the crate's other modules.
 
 pub mod bench;
+pub mod check_task;
 pub mod collect;
 pub mod eval;
 pub mod keyposes;

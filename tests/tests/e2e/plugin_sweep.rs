@@ -122,3 +122,26 @@ profile = "{profile}"
         }
     }
 }
+
+/// `segbench check-task` on Python plug-ins (issue 21): the worked example passes every check
+/// that applies; a plug-in whose `step` raises fails the checks that step it, with the
+/// Python error in the detail, and the report is still printed (no crash).
+#[test]
+fn check_task_reports_on_python_plugins() {
+    use segbench::cmd::check_task::{check_task, markdown, Verdict};
+    let rows = check_task(POINT, 3).unwrap();
+    let report = markdown(POINT, &rows);
+    eprintln!("{report}");
+    assert!(rows.iter().all(|r| r.verdict != Verdict::Fail), "{report}");
+    assert!(
+        report.contains("| expert success | pass | 3 / 3 seeds |"),
+        "{report}"
+    );
+    let crash = "python:segbench_py.toy_env:CrashingEnv";
+    let rows = check_task(crash, 2).unwrap();
+    let report = markdown(crash, &rows);
+    eprintln!("{report}");
+    let det = rows.iter().find(|r| r.check == "determinism").unwrap();
+    assert_eq!(det.verdict, Verdict::Fail, "{report}");
+    assert!(det.detail.contains("error"), "{report}");
+}
