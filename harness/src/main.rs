@@ -40,8 +40,11 @@ enum Cmd {
         #[arg(long, default_value_t = 100)]
         seeds: u64,
         /// Only these tasks (comma-separated ids); default all native tasks.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "sweep")]
         task: Option<String>,
+        /// The tasks of this sweep file (plug-ins included).
+        #[arg(long)]
+        sweep: Option<PathBuf>,
     },
     /// Check a task (native or `python:<module>:<Class>`) against the environment contract:
     /// determinism, seed sensitivity, misuse errors, horizon, expert success, keyposes.
@@ -203,7 +206,15 @@ fn main() -> Result<()> {
             check_experts,
             seeds,
             task,
-        } => cmd::tasks::run(check_experts, seeds, task.as_deref())?,
+            sweep,
+        } => {
+            // A sweep's task list, as written there (bare names and plug-in ids alike).
+            let task = match sweep {
+                Some(p) => Some(segbench::sweep::config::read(&p)?.0.tasks.join(",")),
+                None => task,
+            };
+            cmd::tasks::run(check_experts, seeds, task.as_deref())?
+        }
         Cmd::Collect {
             task,
             episodes,
