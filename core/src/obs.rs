@@ -8,6 +8,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::CoreError;
 
+/// Most scalars an observation may hold (low-dimensional state only; a layout read from a
+/// file that claims more is rejected before anything is allocated from it).
+pub const MAX_OBS_DIM: usize = 1 << 16;
+
 /// One named slice of the flat state vector.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ObsField {
@@ -43,6 +47,44 @@ impl ObsLayout {
             })
             .collect();
         ObsLayout { fields }
+    }
+
+    /// Checks what a layout read from a file could get wrong before anything is sized from
+    /// it: every field starts where the previous one ended (from 0, so no gaps and no
+    /// overlaps), no offset overflows, names are unique, and the width is at most
+    /// [`MAX_OBS_DIM`].
+    pub fn validate(&self) -> Result<(), CoreError> {
+        let bad = |value: String| CoreError::Invalid {
+            what: "observation layout".into(),
+            value,
+            accepted: format!(
+                "contiguous fields from offset 0 (each starting where the previous ends), \
+                 unique names, at most {MAX_OBS_DIM} values in all"
+            ),
+        };
+        let mut end = 0usize;
+        for (i, f) in self.fields.iter().enumerate() {
+            if f.start != end {
+                return Err(bad(format!(
+                    "field `{}` starts at {} but the fields before it end at {end}",
+                    f.name, f.start
+                )));
+            }
+            end = f
+                .start
+                .checked_add(f.len)
+                .filter(|&e| e <= MAX_OBS_DIM)
+                .ok_or_else(|| {
+                    bad(format!(
+                        "field `{}` ({} values from {}) runs past {MAX_OBS_DIM} values",
+                        f.name, f.len, f.start
+                    ))
+                })?;
+            if self.fields[..i].iter().any(|g| g.name == f.name) {
+                return Err(bad(format!("field `{}` appears twice", f.name)));
+            }
+        }
+        Ok(())
     }
 
     /// Total number of scalars.
@@ -95,6 +137,33 @@ impl Observation {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn layouts_from_files_are_validated() {
+        assert!(ObsLayout::from_sizes(&[("a", 3), ("b", 1)])
+            .validate()
+            .is_ok());
+        assert!(ObsLayout::default().validate().is_ok());
+        let f = |name: &str, start, len| ObsField {
+            name: name.into(),
+            start,
+            len,
+        };
+        let cases = [
+            (
+                vec![f("a", 0, 3), f("b", 2, 2)],
+                "starts at 2 but the fields before it end at 3",
+            ),
+            (vec![f("a", 1, 3)], "starts at 1"),
+            (vec![f("a", 0, usize::MAX)], "runs past 65536"),
+            (vec![f("a", 0, 70_000)], "runs past 65536"),
+            (vec![f("a", 0, 1), f("a", 1, 1)], "appears twice"),
+        ];
+        for (fields, want) in cases {
+            let e = ObsLayout { fields }.validate().unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains("contiguous fields"), "{e}");
+        }
+    }
 
     #[test]
     fn layout_lookup() {

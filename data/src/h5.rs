@@ -183,7 +183,9 @@ pub(crate) fn read_obs_rows<T: hdf5::H5Type + Copy + Default>(
     layout: &ObsLayout,
     t: usize,
 ) -> Msg<Vec<Vec<T>>> {
-    let mut rows = vec![vec![T::default(); layout.dim()]; t];
+    // Every field's shape is checked against the layout before the rows are allocated, so
+    // a layout that disagrees with the file cannot size an allocation.
+    let mut datasets = Vec::with_capacity(layout.fields.len());
     for f in &layout.fields {
         let here = format!("{at}/{}", f.name);
         if !g.link_exists(&f.name) {
@@ -203,6 +205,10 @@ pub(crate) fn read_obs_rows<T: hdf5::H5Type + Copy + Default>(
                 ))
             }
         }
+        datasets.push((f, here, ds));
+    }
+    let mut rows = vec![vec![T::default(); layout.dim()]; t];
+    for (f, here, ds) in datasets {
         let flat = h5(&format!("reading `{here}`"), ds.read_raw::<T>())?;
         if f.len > 0 {
             for (row, chunk) in rows.iter_mut().zip(flat.chunks_exact(f.len)) {

@@ -36,7 +36,12 @@ fn read_dataset(path: &Path) -> Msg<Dataset> {
     let layout_inferred = stored_layout.is_none();
     let mut skipped = Vec::new();
     let layout = match stored_layout {
-        Some(l) => l,
+        // Checked before anything is sized from it (a forged attribute must not allocate).
+        Some(l) => {
+            l.validate()
+                .map_err(|e| format!("attribute `{LAYOUT_ATTR}`: {e}"))?;
+            l
+        }
         None => match demo_names.first() {
             None => ObsLayout::default(),
             Some(first) => infer_layout(&data, first, &mut skipped)?,

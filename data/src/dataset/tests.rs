@@ -273,3 +273,30 @@ fn foreign_and_corrupt_files_give_named_errors() {
     assert_eq!(ds.env_args, serde_json::Value::Null);
     assert!(ds.masks.is_empty());
 }
+
+/// A forged layout attribute (a field of 10^12 values, overlapping fields) fails with an
+/// error naming the attribute, before anything is allocated from it (issue 18: a 1 MB file
+/// used to drive `train` into the OOM killer).
+#[test]
+fn forged_layout_attributes_fail_before_allocation() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("forged.hdf5");
+    write_dataset(&path, &env_args(), &layout(), &[demo(0, 5)]).unwrap();
+    for forged in [
+        r#"{"fields":[{"name":"eef_pos","start":0,"len":1000000000000}]}"#,
+        r#"{"fields":[{"name":"eef_pos","start":0,"len":3},{"name":"eef_quat","start":1,"len":4}]}"#,
+        r#"{"fields":[{"name":"eef_pos","start":18446744073709551610,"len":3}]}"#,
+    ] {
+        {
+            let f = hdf5::File::open_rw(&path).unwrap();
+            let data = f.group("data").unwrap();
+            data.delete_attr(super::LAYOUT_ATTR).unwrap();
+            crate::h5::write_string_attr(&data, super::LAYOUT_ATTR, forged).unwrap();
+        }
+        let e = Dataset::open(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("segbench_obs_layout") && e.contains("contiguous fields"),
+            "{forged}: {e}"
+        );
+    }
+}

@@ -106,6 +106,15 @@ impl SegDiffPolicy {
             model.meta.config.diffusion.num_train_timesteps,
         )?;
         let layout = &model.meta.obs_layout;
+        // The sidecar's layout sizes slices below: check it first (a damaged or forged
+        // sidecar must fail here, not index out of range or overflow).
+        layout.validate().map_err(|e| {
+            EngineError::invalid(
+                "checkpoint sidecar `meta.obs_layout`",
+                e,
+                "the layout written at training time",
+            )
+        })?;
         // Native tasks name proprioception `eef_pos` / `gripper`; robosuite (robomimic keys)
         // `robot0_eef_pos` and two finger positions, which have no 0..1 closure to compare.
         let f = layout
