@@ -91,6 +91,12 @@ impl CondModel {
     /// Builds an untrained model with the spec's architecture (weights from `spec.seed`);
     /// call [`crate::common::checkpoint::load_checkpoint`] on `params` to fill it.
     pub fn build(spec: CondModelSpec, device: &Device) -> Result<Self> {
+        // A spec read from a sidecar: the normalisers must match the widths they serve.
+        spec.shape.validate()?;
+        spec.obs_norm
+            .validate_dim("sidecar `obs_norm`", spec.obs_dim)?;
+        spec.act_norm
+            .validate_dim("sidecar `act_norm`", spec.shape.action_dim)?;
         let mut params = ParamStore::new(device);
         let net = NoiseNet::new(&spec.net, &spec.shape, &mut params.builder(spec.seed))?;
         let ddim = Ddim::new(&spec.diffusion)?;

@@ -396,8 +396,10 @@ impl RegisteredModel for CoaModel {
 
     fn from_meta(meta: CoaMeta, device: &Device) -> Result<Self> {
         meta.config.validate()?;
-        meta.obs_norm.validate()?;
-        meta.act_norm.validate()?;
+        // Widths as well as consistency: a shorter normaliser would be applied cyclically.
+        meta.obs_norm
+            .validate_dim("sidecar `obs_norm`", meta.tokens.obs_dim)?;
+        meta.act_norm.validate_dim("sidecar `act_norm`", ENC_DIM)?;
         Self::build(meta, device)
     }
 

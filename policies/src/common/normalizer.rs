@@ -145,6 +145,20 @@ impl MinMaxNormalizer {
         Ok(())
     }
 
+    /// Checks internal consistency and that the map covers exactly `dim` values per row:
+    /// a shorter one would otherwise be applied cyclically by the slice methods.
+    pub fn validate_dim(&self, what: &str, dim: usize) -> Result<()> {
+        self.validate()?;
+        if self.dim() != dim {
+            return Err(EngineError::shape(
+                format!("{what} (values per row)"),
+                dim,
+                self.dim(),
+            ));
+        }
+        Ok(())
+    }
+
     fn check_len(&self, len: usize) -> Result<()> {
         if len % self.dim() != 0 {
             return Err(EngineError::shape(

@@ -327,3 +327,61 @@ fn every_policy_bounds_its_training_budget() {
         }
     }
 }
+
+/// Truncates every `obs_norm` normaliser in a sidecar to its first dimension (consistent
+/// lengths, so only a width check can catch it).
+fn shorten_obs_norm(v: &mut serde_json::Value) -> usize {
+    let mut n = 0;
+    match v {
+        serde_json::Value::Object(m) => {
+            for (k, x) in m.iter_mut() {
+                if k == "obs_norm" {
+                    if let serde_json::Value::Object(norm) = x {
+                        for arr in norm.values_mut() {
+                            if let serde_json::Value::Array(a) = arr {
+                                a.truncate(1);
+                            }
+                        }
+                        n += 1;
+                    }
+                } else {
+                    n += shorten_obs_norm(x);
+                }
+            }
+        }
+        serde_json::Value::Array(a) => {
+            for x in a {
+                n += shorten_obs_norm(x);
+            }
+        }
+        _ => {}
+    }
+    n
+}
+
+/// A sidecar whose observation normaliser is narrower than the model's input fails to load,
+/// naming it (issue 18: it used to be applied cyclically and evaluation "succeeded").
+#[test]
+fn a_normaliser_narrower_than_the_model_fails_to_load() {
+    let t = trained();
+    let dir = tempfile::tempdir().unwrap();
+    for (name, w) in &t.weights {
+        let copy = dir.path().join(format!("{name}.safetensors"));
+        std::fs::copy(w, &copy).unwrap();
+        let mut side: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(w.with_extension("json")).unwrap())
+                .unwrap();
+        if shorten_obs_norm(&mut side) == 0 {
+            continue; // a policy without an observation normaliser
+        }
+        std::fs::write(copy.with_extension("json"), side.to_string()).unwrap();
+        let err = match registry::load_checkpoint_policy(&copy, &[], &Device::Cpu) {
+            Ok(_) => panic!("`{name}`: a 1-wide obs_norm loaded"),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            err.contains("obs_norm") || err.contains("normalizer widths"),
+            "{name}: {err}"
+        );
+    }
+}
