@@ -28,6 +28,10 @@ pub struct BenchArgs {
     /// Episodes per task for `envs`.
     #[arg(long, default_value_t = 5)]
     pub episodes: u64,
+    /// Only these tasks for `envs` (comma-separated ids; `python:<module>:<Class>` plug-ins
+    /// too); default every registered task.
+    #[arg(long, value_delimiter = ',')]
+    pub env_tasks: Vec<String>,
     /// Native task whose demos train the policies and whose envs they drive.
     #[arg(long, default_value = "reach_target")]
     pub task: String,
@@ -135,7 +139,25 @@ pub fn run(args: &BenchArgs, threads: usize) -> Result<(), HarnessError> {
     let mut machine = MachineInfo::probe(threads);
     let mut envs = None;
     let mut env_failures = Vec::new();
-    if do_envs {
+    if do_envs && !args.env_tasks.is_empty() {
+        let mut all = Vec::new();
+        for id in &args.env_tasks {
+            let res = segbench_envs::registry::make(id)
+                .map_err(HarnessError::from)
+                .and_then(|mut env| crate::bench::envs::bench_env(env.as_mut(), args.episodes));
+            match res {
+                Ok(mut b) => {
+                    b.backend = match segbench_envs::registry::lookup(id) {
+                        Ok(entry) => crate::bench::envs::backend_name(entry.backend).into(),
+                        Err(_) => "python plug-in".into(),
+                    };
+                    all.push(b)
+                }
+                Err(e) => env_failures.push((id.clone(), e.to_string())),
+            }
+        }
+        envs = Some(all);
+    } else if do_envs {
         let mut backends = vec![Backend::Native];
         if cfg!(feature = "python") {
             backends.push(Backend::Python);
