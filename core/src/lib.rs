@@ -10,6 +10,7 @@
 pub mod action;
 pub mod env;
 pub mod error;
+pub mod files;
 pub mod obs;
 pub mod policy;
 pub mod record;

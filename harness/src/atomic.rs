@@ -30,6 +30,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), HarnessError> {
             fs::create_dir_all(parent).map_err(io)?;
         }
     }
+    // Never rename over a symlink, directory or device (see `segbench_core::files`).
+    segbench_core::files::check_replaceable(path).map_err(|why| HarnessError::Invalid {
+        what: "output path".into(),
+        value: format!("{} ({why})", path.display()),
+        accepted: "a path that does not exist yet or is a regular file".into(),
+    })?;
     let tmp = tmp_path(path);
     {
         let mut f = fs::File::create(&tmp).map_err(io)?;

@@ -300,3 +300,26 @@ fn forged_layout_attributes_fail_before_allocation() {
         );
     }
 }
+
+/// `collect --out` on a symlink or a device is refused before any demo is written, and the
+/// link and its target are left alone (issue 18: a rename used to replace them).
+#[test]
+fn the_writer_refuses_to_replace_links_and_devices() {
+    let dir = tempfile::tempdir().unwrap();
+    let target = dir.path().join("target.txt");
+    std::fs::write(&target, "keep").unwrap();
+    let link = dir.path().join("link.hdf5");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    for p in [link.clone(), PathBuf::from("/dev/null")] {
+        let e = match DatasetWriter::create(&p, &env_args(), &layout()) {
+            Ok(_) => panic!("{} was accepted", p.display()),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains("refusing to replace it"), "{e}");
+    }
+    assert_eq!(std::fs::read_to_string(&target).unwrap(), "keep");
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+}

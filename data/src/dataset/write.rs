@@ -66,6 +66,8 @@ impl DatasetWriter {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).map_err(DataError::io(parent))?;
         }
+        // Checked before the first demo is written: the finished file is renamed over it.
+        segbench_core::files::check_replaceable(&path).map_err(|why| cx.err(why))?;
         let tcx = Cx(&tmp_path);
         let file = tcx.h5("creating the file", crate::h5::create_unlocked(&tmp_path))?;
         let data = tcx.h5("creating group `data`", file.create_group("data"))?;

@@ -85,6 +85,10 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         })?
         .to_string_lossy()
         .into_owned();
+    segbench_core::files::check_replaceable(path).map_err(|message| EngineError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    })?;
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     {
         let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
