@@ -19,6 +19,16 @@ pub fn tmp_path(path: &Path) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// Refuses an output path a rename must not replace (a symlink, directory or device; see
+/// `segbench_core::files`); `what` names it in the error.
+pub fn check_output(path: &Path, what: &str) -> Result<(), HarnessError> {
+    segbench_core::files::check_replaceable(path).map_err(|why| HarnessError::Invalid {
+        what: what.into(),
+        value: format!("{} ({why})", path.display()),
+        accepted: "a path that does not exist yet or is a regular file".into(),
+    })
+}
+
 /// Writes `bytes` to `path` atomically, creating parent directories.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), HarnessError> {
     let io = |source| HarnessError::Io {
@@ -30,12 +40,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), HarnessError> {
             fs::create_dir_all(parent).map_err(io)?;
         }
     }
-    // Never rename over a symlink, directory or device (see `segbench_core::files`).
-    segbench_core::files::check_replaceable(path).map_err(|why| HarnessError::Invalid {
-        what: "output path".into(),
-        value: format!("{} ({why})", path.display()),
-        accepted: "a path that does not exist yet or is a regular file".into(),
-    })?;
+    check_output(path, "output path")?;
     let tmp = tmp_path(path);
     {
         let mut f = fs::File::create(&tmp).map_err(io)?;

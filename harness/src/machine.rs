@@ -17,6 +17,15 @@ pub fn command_output(prog: &str, args: &[&str]) -> Option<String> {
         .filter(|s| !s.is_empty())
 }
 
+/// This machine's host name, if the system reports one.
+pub fn hostname() -> Option<String> {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
+        .ok()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+}
+
 /// The CPU model from /proc/cpuinfo (`model name`), if the system reports one.
 pub fn cpu_model() -> Option<String> {
     std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|s| {

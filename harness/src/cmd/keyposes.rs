@@ -177,11 +177,7 @@ pub fn plot_demo(job: &KeyposeJob, path: &Path) -> Result<(), HarnessError> {
             Ok((name, keys))
         })
         .collect::<Result<_, HarnessError>>()?;
-    segbench_core::files::check_replaceable(path).map_err(|why| HarnessError::Invalid {
-        what: "--plot".into(),
-        value: format!("{} ({why})", path.display()),
-        accepted: "a path that does not exist yet or is a regular file".into(),
-    })?;
+    crate::atomic::check_output(path, "--plot")?;
     let tmp = path.with_file_name(format!(
         ".{}.tmp-{}.png",
         path.file_stem()

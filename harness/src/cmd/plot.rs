@@ -516,11 +516,7 @@ fn publish(
     path: &Path,
     draw: impl FnOnce(&Path) -> Result<(), HarnessError>,
 ) -> Result<(), HarnessError> {
-    segbench_core::files::check_replaceable(path).map_err(|why| HarnessError::Invalid {
-        what: "plot path".into(),
-        value: format!("{} ({why})", path.display()),
-        accepted: "a path that does not exist yet or is a regular file".into(),
-    })?;
+    crate::atomic::check_output(path, "plot path")?;
     let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("plot");
     let tmp = path.with_file_name(format!("{stem}.tmp{}.png", std::process::id()));
     if let Err(e) = draw(&tmp) {

@@ -255,6 +255,8 @@ pub fn regress(opts: &RegressOptions) -> Result<RegressOutcome, HarnessError> {
         });
     }
     let (graph, text) = load_sweep_injected(&opts.sweep, &opts.inject)?;
+    // The reference hashes the file as written, not the text with injections appended.
+    let sweep_sha = sha256_hex(&crate::sweep::config::read(&opts.sweep)?.1);
     let mut notes = Vec::new();
     // Read the reference before spending any compute.
     let reference = if opts.update {
@@ -307,7 +309,7 @@ pub fn regress(opts: &RegressOptions) -> Result<RegressOutcome, HarnessError> {
             _ => {}
         }
         if let Some(sha) = r.meta.get("sweep_sha256") {
-            if sha != &sha256_hex(&std::fs::read_to_string(&opts.sweep).unwrap_or_default()) {
+            if sha != &sweep_sha {
                 notes.push(format!(
                     "{} changed since the reference was made (cells whose configuration \
                      changed say so in the `config` column)",
@@ -352,7 +354,7 @@ pub fn regress(opts: &RegressOptions) -> Result<RegressOutcome, HarnessError> {
         sweep_name: graph.name.clone(),
         sweep_path: opts.sweep.display().to_string(),
         reference_path: reference_path.display().to_string(),
-        sweep_sha256: sha256_hex(&std::fs::read_to_string(&opts.sweep).unwrap_or_default()),
+        sweep_sha256: sweep_sha.clone(),
         commit: git_commit(),
         date: utc_now(),
         machine: machine(opts.threads),

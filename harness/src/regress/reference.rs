@@ -30,17 +30,8 @@ pub const COLUMNS: [&str; 10] = [
     "seed_base",
     "outcomes",
 ];
-/// Columns of the older layout without per-episode outcomes (still read).
-pub const LEGACY_COLUMNS: [&str; 8] = [
-    "task",
-    "variant",
-    "n_demos",
-    "seed",
-    "successes",
-    "episodes",
-    "rate",
-    "eval_key",
-];
+/// Columns of the older layout without per-episode outcomes (still read): the first eight.
+pub const LEGACY_COLUMNS: &[&str] = COLUMNS.split_at(8).0;
 /// Largest disagreement accepted between a reference row's `rate` and its counts (the file
 /// writes four decimals).
 const RATE_TOLERANCE: f64 = 1e-4;
@@ -518,10 +509,7 @@ pub fn utc_now() -> String {
 
 /// The machine line of the header: host, cores, CPU, platform, compute threads.
 pub fn machine(threads: usize) -> String {
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
-        .map(|s| s.trim().to_string())
-        .unwrap_or_else(|_| "unknown host".into());
+    let host = crate::machine::hostname().unwrap_or_else(|| "unknown host".into());
     let cpu = crate::machine::cpu_model().unwrap_or_else(|| "unknown CPU".into());
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())

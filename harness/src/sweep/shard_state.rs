@@ -68,10 +68,7 @@ pub fn record_path(out: &Path, s: Shard) -> PathBuf {
 
 /// This machine's host name.
 pub fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
-        .map(|s| s.trim().to_string())
-        .unwrap_or_else(|_| "unknown-host".into())
+    crate::machine::hostname().unwrap_or_else(|| "unknown-host".into())
 }
 
 /// The Slurm job this process runs in, if any (`<array job>_<task>` for array tasks).

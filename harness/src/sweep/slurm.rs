@@ -248,49 +248,51 @@ pub fn submit(opts: &SlurmOptions) -> Result<SubmitOutcome, HarnessError> {
         q(&out),
         opts.shards
     );
-    let mut args = vec![
-        "--parsable".to_string(),
-        "--job-name".into(),
-        format!("segbench-{}", graph.name),
-        "--array".into(),
-        array,
-        "--cpus-per-task".into(),
-        threads.to_string(),
-        "--output".into(),
-        slurm_dir.join("shard-%a.out").display().to_string(),
-        "--chdir".into(),
-        cwd.display().to_string(),
-    ];
-    args.extend(opts.sbatch_args.iter().cloned());
-    args.extend(["--wrap".into(), task_cmd]);
-    let array_job = run_sbatch(&sbatch, &args)?
-        .split(';')
-        .next()
-        .unwrap_or_default()
-        .to_string();
+    // `--parsable` job submission: our arguments, the user's, then the wrapped command.
+    let submit_job = |ours: Vec<String>, log: &str, cmd: String| -> Result<String, HarnessError> {
+        let mut args = vec!["--parsable".to_string()];
+        args.extend(ours);
+        args.extend([
+            "--output".into(),
+            slurm_dir.join(log).display().to_string(),
+            "--chdir".into(),
+            cwd.display().to_string(),
+        ]);
+        args.extend(opts.sbatch_args.iter().cloned());
+        args.extend(["--wrap".into(), cmd]);
+        Ok(run_sbatch(&sbatch, &args)?
+            .split(';')
+            .next()
+            .unwrap_or_default()
+            .to_string())
+    };
+    let array_job = submit_job(
+        vec![
+            "--job-name".into(),
+            format!("segbench-{}", graph.name),
+            "--array".into(),
+            array,
+            "--cpus-per-task".into(),
+            threads.to_string(),
+        ],
+        "shard-%a.out",
+        task_cmd,
+    )?;
     let collate_cmd = format!(
         "{exe} table {o} && {exe} plot {o}",
         exe = q(&exe),
         o = q(&out)
     );
-    let mut args = vec![
-        "--parsable".to_string(),
-        "--job-name".into(),
-        format!("segbench-{}-collate", graph.name),
-        "--dependency".into(),
-        format!("afterany:{array_job}"),
-        "--output".into(),
-        slurm_dir.join("collate.out").display().to_string(),
-        "--chdir".into(),
-        cwd.display().to_string(),
-    ];
-    args.extend(opts.sbatch_args.iter().cloned());
-    args.extend(["--wrap".into(), collate_cmd]);
-    let collate_job = run_sbatch(&sbatch, &args)?
-        .split(';')
-        .next()
-        .unwrap_or_default()
-        .to_string();
+    let collate_job = submit_job(
+        vec![
+            "--job-name".into(),
+            format!("segbench-{}-collate", graph.name),
+            "--dependency".into(),
+            format!("afterany:{array_job}"),
+        ],
+        "collate.out",
+        collate_cmd,
+    )?;
     let submission = Submission {
         shards: opts.shards,
         tasks,
