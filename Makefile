@@ -97,3 +97,11 @@ bench: setup
 
 clean-results:
 	rm -rf results/quick
+
+# The `segbench` Python package (python/, README "Python package"): `setup` builds and installs
+# its wheel into the venv; `python-test` runs its tests (Gymnasium's env checker on every native
+# task, seeded resets against the CLI's `collect`, the vector env, bad input) against the
+# release CLI, which it builds unless NO_BUILD=1 (CI: the binary `make test` built).
+.PHONY: python-test
+python-test: setup $(if $(NO_BUILD),,release)
+	bash scripts/python_tests.sh

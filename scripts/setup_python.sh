@@ -2,6 +2,8 @@
 # Creates the Python virtual environment the `python` feature of segbench-envs embeds:
 # pinned mujoco and robosuite (robosuite 1.5.2 breaks with mujoco >= 3.10, see DESIGN.md) from PyPI,
 # plus h5py, which segbench_py.robomimic_export (robomimic-style test datasets) writes with.
+# Then scripts/setup_package.sh builds and installs the `segbench` Python package (python/) into
+# it (under this script's lock).
 # Idempotent: when the venv already imports the pinned versions, nothing is installed.
 # Location: $SEGBENCH_VENV if set, else <repo>/.venv (the Rust bridge looks in the same places).
 # The venv is built from the same `python3` the Rust build links against (PYO3_PYTHON if set),
@@ -37,8 +39,8 @@ check() {
 }
 
 if [ -x "$VENV/bin/python" ] && check; then
-  echo "setup_python: $VENV already has mujoco==$MUJOCO_VERSION robosuite==$ROBOSUITE_VERSION h5py==$H5PY_VERSION; nothing to do"
-  exit 0
+  echo "setup_python: $VENV already has mujoco==$MUJOCO_VERSION robosuite==$ROBOSUITE_VERSION h5py==$H5PY_VERSION"
+  exec bash "$REPO/scripts/setup_package.sh"
 fi
 
 # A venv with the right simulator that only lacks h5py (made before h5py was added): add it.
@@ -46,7 +48,7 @@ if [ -x "$VENV/bin/python" ] && check_sim; then
   echo "setup_python: adding h5py==$H5PY_VERSION to $VENV"
   "$VENV/bin/python" -m pip install --quiet "h5py==$H5PY_VERSION"
   if check; then
-    exit 0
+    exec bash "$REPO/scripts/setup_package.sh"
   fi
 fi
 
@@ -74,3 +76,4 @@ if ! check; then
   exit 1
 fi
 echo "setup_python: ready: $VENV ($("$VENV/bin/python" -c 'import mujoco, robosuite, numpy; print("mujoco", mujoco.__version__, "robosuite", robosuite.__version__, "numpy", numpy.__version__)' 2>/dev/null))"
+exec bash "$REPO/scripts/setup_package.sh"

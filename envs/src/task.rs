@@ -17,6 +17,9 @@ use crate::sim::{Gripper, GripperConfig, GripperStart, SimConfig, SimError, Worl
 /// Control frequency of every native task (Hz).
 pub const CONTROL_HZ: f32 = 20.0;
 
+/// robomimic's `EnvType.GYM_TYPE`, the `env_args.type` of native tasks' datasets.
+pub const ROBOMIMIC_GYM_TYPE: i64 = 2;
+
 /// Names and sizes of the proprioceptive fields every native observation starts with.
 pub const PROPRIO_FIELDS: &[(&str, usize)] = &[("eef_pos", 3), ("eef_quat", 4), ("gripper", 1)];
 
@@ -227,10 +230,17 @@ impl<T: Task> Env for NativeEnv<T> {
         })
     }
 
+    /// robomimic's environment metadata for a Gym task (`type` 2 is robomimic's
+    /// `EnvType.GYM_TYPE`): `env_name` is the Gym id the `segbench` Python package registers
+    /// (`segbench/<id>`), so robomimic's `EnvUtils` can create the env from a dataset once the
+    /// package is installed; `segbench_id` is what segbench itself reads back (older files,
+    /// whose `env_name` is the task id, still load).
     fn env_args(&self) -> serde_json::Value {
         serde_json::json!({
-            "env_name": self.spec.id,
-            "type": "segbench",
+            "env_name": format!("segbench/{}", self.spec.id),
+            "type": ROBOMIMIC_GYM_TYPE,
+            "env_kwargs": {},
+            "segbench_id": self.spec.id,
             "backend": "native",
             "control_hz": CONTROL_HZ,
             "max_steps": T::MAX_STEPS,

@@ -323,3 +323,48 @@ fn the_writer_refuses_to_replace_links_and_devices() {
         .file_type()
         .is_symlink());
 }
+
+/// robomimic's Gym wrapper hands policies `{"flat": obs}`: the writer can add that key, the
+/// whole observation in layout order, and the reader still reads the layout's fields only.
+#[test]
+fn the_flat_obs_key_holds_the_whole_vector_and_is_ignored_on_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("flat.hdf5");
+    let demos = vec![demo(0, 6), demo(3, 4)];
+    let mut w = DatasetWriter::create(&path, &env_args(), &layout()).unwrap();
+    w.set_flat_obs_key("flat").unwrap();
+    for d in &demos {
+        w.write_demo(d).unwrap();
+    }
+    w.finish().unwrap();
+    let ds = Dataset::open(&path).unwrap();
+    assert_eq!(ds.layout, layout());
+    assert_eq!(ds.demos, demos);
+    let file = hdf5::File::open(&path).unwrap();
+    for (i, d) in demos.iter().enumerate() {
+        for (group, rows) in [("obs", &d.obs), ("next_obs", &d.next_obs)] {
+            let ds = file
+                .dataset(&format!("data/demo_{i}/{group}/flat"))
+                .unwrap();
+            assert_eq!(ds.shape(), vec![d.len(), layout().dim()]);
+            let want: Vec<u32> = rows
+                .iter()
+                .flat_map(|o| o.state.iter().map(|v| v.to_bits()))
+                .collect();
+            let got: Vec<u32> = ds
+                .read_raw::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect();
+            assert_eq!(got, want, "{group} of demo {i}");
+        }
+    }
+    let mut w = DatasetWriter::create(dir.path().join("bad.hdf5"), &env_args(), &layout()).unwrap();
+    let err = w.set_flat_obs_key("gripper").unwrap_err().to_string();
+    assert!(
+        err.contains("key: gripper (accepted") && err.contains("eef_pos, eef_quat"),
+        "{err}"
+    );
+    assert!(w.set_flat_obs_key("").is_err());
+}

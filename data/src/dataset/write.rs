@@ -27,6 +27,7 @@ pub struct DatasetWriter {
     next_index: u64,
     valid_fraction: f64,
     masks: Option<BTreeMap<String, Vec<String>>>,
+    flat_key: Option<String>,
 }
 
 impl DatasetWriter {
@@ -89,6 +90,7 @@ impl DatasetWriter {
             next_index: 0,
             valid_fraction: DEFAULT_VALID_FRACTION,
             masks: None,
+            flat_key: None,
         })
     }
 
@@ -109,6 +111,30 @@ impl DatasetWriter {
     /// (checked against the written demos at [`DatasetWriter::finish`]).
     pub fn set_masks(&mut self, masks: BTreeMap<String, Vec<String>>) {
         self.masks = Some(masks);
+    }
+
+    /// Also writes the whole observation vector, in layout order, as `obs/<key>` and
+    /// `next_obs/<key>` (`(T, dim)`): robomimic's Gym environments hand a policy `{"flat":
+    /// obs}`, so a robomimic policy rolled out there must have been trained on that key. The
+    /// reader ignores it (it reads the layout's fields). `key` must not be a layout field.
+    pub fn set_flat_obs_key(&mut self, key: &str) -> Result<(), DataError> {
+        if key.is_empty() || self.layout.fields.iter().any(|f| f.name == key) {
+            return Err(DataError::Invalid {
+                what: "flat observation key".into(),
+                value: key.to_string(),
+                accepted: format!(
+                    "a non-empty name other than the layout's fields ({})",
+                    self.layout
+                        .fields
+                        .iter()
+                        .map(|f| f.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            });
+        }
+        self.flat_key = Some(key.to_string());
+        Ok(())
     }
 
     /// Number of demos written so far.
@@ -170,6 +196,12 @@ impl DatasetWriter {
                 }
                 let what = format!("{group}/{}", f.name);
                 tcx.h5(&at(&what), write_2d(&og, &f.name, &flat, t, f.len))?;
+            }
+            if let Some(key) = &self.flat_key {
+                let dim = self.layout.dim();
+                let flat: Vec<f32> = rows.iter().flat_map(|o| o.state.iter().copied()).collect();
+                let what = format!("{group}/{key}");
+                tcx.h5(&at(&what), write_2d(&og, key, &flat, t, dim))?;
             }
         }
         let actions: Vec<f32> = demo.actions.iter().flat_map(|a| a.0).collect();

@@ -3,8 +3,13 @@
 //! Throughput is measured by replaying recorded expert actions, so the number is the cost
 //! of `Env::step` alone (physics substeps, observation), not of the expert. The same code
 //! times native rapier3d tasks and robosuite tasks through the pyo3 bridge (feature
-//! `python`), so the two backends are comparable on one machine.
+//! `python`), so the two backends are comparable on one machine. Next to them,
+//! [`bench_python_package`] times a native task from Python through the `segbench` package
+//! (`python/`, one `gymnasium.make` env and a 25-env `SegbenchVectorEnv`), by running the venv's
+//! `python -m segbench.bench`, which replays expert actions the same way.
 
+use std::path::Path;
+use std::process::Command;
 use std::time::Instant;
 
 use segbench_core::Env;
@@ -68,6 +73,63 @@ pub fn bench_env(env: &mut dyn Env, episodes: u64) -> Result<EnvBench, HarnessEr
     })
 }
 
+/// The native task timed from Python, and the batch of its vectorised row.
+pub const PYTHON_PACKAGE_TASK: &str = "lift_cube-v0";
+/// Sub-environments of the vectorised Python row (the evaluation batch, `eval --n-envs`).
+pub const PYTHON_PACKAGE_ENVS: usize = 25;
+
+#[derive(serde::Deserialize)]
+struct PyRate {
+    steps: usize,
+    steps_per_s: f64,
+    reset_ms: f64,
+}
+
+#[derive(serde::Deserialize)]
+struct PyBench {
+    single: PyRate,
+    vector: PyRate,
+}
+
+/// Steps/s of `task` from Python through the installed `segbench` package, one env
+/// (`gymnasium.make`) and `num_envs` in one `SegbenchVectorEnv`: two rows with backends
+/// `python package` and `python package xN (vector)`. The error says why it could not run (no
+/// venv, package not installed: `bash scripts/setup_python.sh`).
+pub fn bench_python_package(
+    python: &Path,
+    task: &str,
+    episodes: u64,
+    num_envs: usize,
+) -> Result<Vec<EnvBench>, String> {
+    let out = Command::new(python)
+        .args(["-m", "segbench.bench", "--task", task])
+        .args(["--episodes", &episodes.to_string()])
+        .args(["--num-envs", &num_envs.to_string()])
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        let last = err.lines().last().unwrap_or("no output").trim();
+        return Err(format!(
+            "python package not run ({last}); install it with `bash scripts/setup_python.sh`"
+        ));
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let r: PyBench = serde_json::from_str(stdout.trim())
+        .map_err(|e| format!("segbench.bench printed no result JSON ({e}): {stdout}"))?;
+    let row = |rate: &PyRate, backend: String| EnvBench {
+        id: task.to_string(),
+        backend,
+        steps: rate.steps,
+        steps_per_s: rate.steps_per_s,
+        reset_ms: rate.reset_ms,
+    };
+    Ok(vec![
+        row(&r.single, "python package".into()),
+        row(&r.vector, format!("python package x{num_envs} (vector)")),
+    ])
+}
+
 /// Benchmarks every task of the given backend (tasks that cannot be built are skipped with
 /// their error in the second list).
 pub fn bench_envs(backend: Backend, episodes: u64) -> (Vec<EnvBench>, Vec<(String, HarnessError)>) {
@@ -83,6 +145,20 @@ pub fn bench_envs(backend: Backend, episodes: u64) -> (Vec<EnvBench>, Vec<(Strin
                 ok.push(b)
             }
             Err(e) => failed.push((t.id.to_string(), e)),
+        }
+    }
+    if backend == Backend::Native {
+        let python = super::reference::default_python();
+        match bench_python_package(&python, PYTHON_PACKAGE_TASK, episodes, PYTHON_PACKAGE_ENVS) {
+            Ok(rows) => ok.extend(rows),
+            Err(message) => failed.push((
+                format!("{PYTHON_PACKAGE_TASK} (python package)"),
+                HarnessError::Invalid {
+                    what: "python package bench".into(),
+                    value: python.display().to_string(),
+                    accepted: message,
+                },
+            )),
         }
     }
     (ok, failed)

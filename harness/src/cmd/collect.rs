@@ -4,6 +4,11 @@
 //! are kept, so seeds whose expert fails are skipped and the file records which seed each
 //! demo came from (`env_args.env_kwargs.demo_seeds`). The file is written through a temporary
 //! name and renamed at the end, so an interrupted collection leaves no partial dataset.
+//! `env_args` is robomimic's environment metadata as the env reports it (native tasks: the Gym
+//! type with the `segbench/<id>` id the Python package registers; robosuite tasks: the
+//! robosuite type with robosuite's `env_name` and `env_kwargs`), plus `segbench_id`, which
+//! `train` reads back. Gym-type files also store `obs/flat` (see
+//! `DatasetWriter::set_flat_obs_key`), the key robomimic's Gym wrapper gives its policies.
 //! [`collect`] is the library call (sweeps run it); [`run`] is the subcommand.
 
 use std::path::Path;
@@ -11,11 +16,15 @@ use std::path::Path;
 use segbench_core::Observation;
 use segbench_data::{DatasetWriter, Demo};
 use segbench_envs::registry;
+use segbench_envs::task::ROBOMIMIC_GYM_TYPE;
 
 use super::tasks::run_expert_with;
 use crate::error::HarnessError;
 use crate::limits::{range, MAX_DEMOS};
 use crate::progress;
+
+/// The observation key robomimic's `EnvGym` puts the whole observation under.
+pub const ROBOMIMIC_FLAT_KEY: &str = "flat";
 
 /// What a collection did.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -106,6 +115,9 @@ pub fn collect(
         }
     }
     let mut w = DatasetWriter::create(out, &env_args, &spec.obs_layout)?;
+    if env_args.get("type").and_then(|t| t.as_i64()) == Some(ROBOMIMIC_GYM_TYPE) {
+        w.set_flat_obs_key(ROBOMIMIC_FLAT_KEY)?;
+    }
     for d in &demos {
         w.write_demo(d)?;
     }
