@@ -100,8 +100,12 @@ clean-results:
 
 # The `segbench` Python package (python/, README "Python package"): `setup` builds and installs
 # its wheel into the venv; `python-test` runs its tests (Gymnasium's env checker on every native
-# task, seeded resets against the CLI's `collect`, the vector env, bad input) against the
-# release CLI, which it builds unless NO_BUILD=1 (CI: the binary `make test` built).
+# task, seeded resets against the CLI's `collect`, the vector env, bad input, robomimic's
+# train.py with rollouts) against the release CLI, which it builds unless NO_BUILD=1 (CI: the
+# binary `make test` built). ROBOMIMIC=0 skips installing torch + robomimic (~4.5 GB, about
+# 2.5 min cold) and their tests are then skipped, saying so.
+ROBOMIMIC ?= 1
 .PHONY: python-test
 python-test: setup $(if $(NO_BUILD),,release)
-	bash scripts/python_tests.sh
+	$(if $(filter 1,$(ROBOMIMIC)),bash scripts/setup_robomimic.sh,@echo "python-test: ROBOMIMIC=$(ROBOMIMIC): robomimic tests will be skipped")
+	SEGBENCH_REQUIRE_ROBOMIMIC=$(ROBOMIMIC) bash scripts/python_tests.sh

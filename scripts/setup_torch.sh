@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Optional: installs PyTorch into the project venv for the PyTorch reference of the policy
-# benchmark (`segbench bench policies`, `make bench`). Nothing else needs it and CI never runs
-# this (.ci/run does not call it).
+# benchmark (`segbench bench policies`, `make bench`) and for robomimic's training in the Python
+# package's tests (scripts/setup_robomimic.sh, which `make python-test` and so CI run; measured
+# cold: ~2 min and 5.6 GB of venv).
 #
 # The default package index only serves the CUDA build of torch for Linux x86_64: a ~540 MB
 # wheel plus ~4 GB of CUDA libraries that `import torch` loads at start-up even on a machine

@@ -4,9 +4,10 @@ to the Rust one: ``python -m segbench.bench --task lift_cube-v0 --episodes 3 --n
 Like the Rust bench, the expert's actions are recorded first and then replayed, so the time is
 ``step`` alone (here: the Python call, the Gymnasium wrappers ``gymnasium.make`` adds, the
 float32 round trip and the Rust step). ``single``: one ``gymnasium.make`` env over demo seeds
-0..episodes-1. ``vector``: ``num_envs`` sub-envs (seeds 0..N-1) stepped in lockstep by one
-``SegbenchVectorEnv.step`` per control step, for as many steps as the shortest recorded episode
-(so no sub-env resets inside the timed loop); steps counted = N x lockstep steps. Prints one
+0..episodes-1. ``vector``: ``num_envs`` sub-envs stepped in lockstep by one ``SegbenchVectorEnv.step`` per
+control step, ``episodes`` rounds (round r: seeds rN..rN+N-1), each for as many steps as its
+shortest recorded episode (so no sub-env resets inside the timed loop); steps counted = N x
+lockstep steps. Prints one
 JSON object (wall and process CPU time rates; reset time per sub-env).
 """
 
@@ -56,21 +57,26 @@ def bench_single(task, episodes):
     return out
 
 
-def bench_vector(task, num_envs):
-    recorded = [record(task, seed) for seed in range(num_envs)]
-    length = min(len(r) for r in recorded)
-    batches = [np.stack([r[t] for r in recorded]) for t in range(length)]
+def bench_vector(task, num_envs, rounds):
     venv = gym.make_vec(segbench.env_id(task), num_envs=num_envs, vectorization_mode="vector_entry_point")
-    r0 = time.perf_counter()
-    venv.reset(seed=0)
-    reset_s = time.perf_counter() - r0
-    w0, c0 = time.perf_counter(), time.process_time()
-    for actions in batches:
-        venv.step(actions)
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    out = rates(num_envs * length, wall, cpu)
+    steps, wall, cpu, reset_s = 0, 0.0, 0.0, 0.0
+    for r in range(rounds):
+        seeds = list(range(r * num_envs, (r + 1) * num_envs))
+        recorded = [record(task, seed) for seed in seeds]
+        length = min(len(a) for a in recorded)
+        batches = [np.stack([a[t] for a in recorded]) for t in range(length)]
+        r0 = time.perf_counter()
+        venv.reset(seed=seeds)
+        reset_s += time.perf_counter() - r0
+        w0, c0 = time.perf_counter(), time.process_time()
+        for actions in batches:
+            venv.step(actions)
+        wall += time.perf_counter() - w0
+        cpu += time.process_time() - c0
+        steps += num_envs * length
+    out = rates(steps, wall, cpu)
     out["num_envs"] = num_envs
-    out["reset_ms"] = reset_s * 1e3 / num_envs
+    out["reset_ms"] = reset_s * 1e3 / (rounds * num_envs)
     return out
 
 
@@ -87,7 +93,7 @@ def main(argv=None):
         "python": sys.version.split()[0],
         "segbench": segbench.__version__,
         "single": bench_single(args.task, args.episodes),
-        "vector": bench_vector(args.task, args.num_envs),
+        "vector": bench_vector(args.task, args.num_envs, args.episodes),
     }
     print(json.dumps(result))
 

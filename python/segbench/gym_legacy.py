@@ -37,9 +37,7 @@ def _make_class():
 
         metadata = {"render_modes": []}
 
-        def __init__(self, task, first_seed=EVAL_SEED_BASE, demo_seeds=None, **unused):
-            # `demo_seeds` and the other recorded keys come back from the dataset's
-            # env_kwargs; they describe the demos, not the env.
+        def __init__(self, task, first_seed=EVAL_SEED_BASE):
             self._env = _native.Env(task)
             self.task_id, layout, self.max_episode_steps, _ = self._env.spec()
             dim = sum(size for _, size in layout)
@@ -85,10 +83,12 @@ def make(task, **kwargs):
 
 def register_all():
     """Registers every native task with gym under the plugin's namespace (``segbench/<task>``;
-    gym sets the namespace from the entry point's name)."""
-    gym = _gym()
+    gym sets the namespace from the entry point's name). gym calls this while ``import gym`` is
+    still running, so only its registration module is complete."""
+    from gym.envs.registration import register
+
     for task in _native.task_ids():
-        gym.register(
+        register(
             id=task,
             entry_point="segbench.gym_legacy:make",
             kwargs={"task": task},

@@ -26,7 +26,7 @@ def replay(task, seed, actions):
 
 def check_against_env(ds, task):
     assert ds.env_args["segbench_id"] == task
-    seeds = ds.env_args["env_kwargs"]["demo_seeds"]
+    seeds = ds.env_args["demo_seeds"]
     for demo, seed in zip(ds.demos, seeds):
         rows, expert_actions = replay(task, seed, demo.actions)
         assert rows[:-1].tobytes() == demo.flat_obs.tobytes()

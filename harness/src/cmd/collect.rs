@@ -2,7 +2,8 @@
 //!
 //! Demo episode i is reset with env seed i (DESIGN.md "Seeds"); only successful episodes
 //! are kept, so seeds whose expert fails are skipped and the file records which seed each
-//! demo came from (`env_args.env_kwargs.demo_seeds`). The file is written through a temporary
+//! demo came from (`env_args.demo_seeds`; files before the robomimic metadata had it in
+//! `env_args.env_kwargs`). The file is written through a temporary
 //! name and renamed at the end, so an interrupted collection leaves no partial dataset.
 //! `env_args` is robomimic's environment metadata as the env reports it (native tasks: the Gym
 //! type with the `segbench/<id>` id the Python package registers; robosuite tasks: the
@@ -107,12 +108,9 @@ pub fn collect(
     bar.finish_and_clear();
     let mut env_args = env.env_args();
     if let Some(obj) = env_args.as_object_mut() {
-        let kwargs = obj
-            .entry("env_kwargs")
-            .or_insert_with(|| serde_json::json!({}));
-        if let Some(k) = kwargs.as_object_mut() {
-            k.insert("demo_seeds".into(), serde_json::json!(seeds));
-        }
+        // Beside `env_kwargs`, not in it: robomimic passes `env_kwargs` to the env's
+        // constructor (robosuite.make, gym.make), which has no such argument.
+        obj.insert("demo_seeds".into(), serde_json::json!(seeds));
     }
     let mut w = DatasetWriter::create(out, &env_args, &spec.obs_layout)?;
     if env_args.get("type").and_then(|t| t.as_i64()) == Some(ROBOMIMIC_GYM_TYPE) {
