@@ -164,7 +164,10 @@ fn make_native(id: &str) -> PyResult<Box<dyn Env>> {
     (entry.make)().map_err(env_err)
 }
 
-fn spec_tuple(env: &dyn Env) -> (String, Vec<(String, usize)>, usize, f32) {
+/// `(id, [(field, size), ...], max_steps, control_hz)`: a spec as Python reads it.
+type SpecTuple = (String, Vec<(String, usize)>, usize, f32);
+
+fn spec_tuple(env: &dyn Env) -> SpecTuple {
     let s = env.spec();
     let fields = s
         .obs_layout
@@ -193,7 +196,7 @@ impl PyEnv {
     }
 
     /// `(id, [(field, size), ...], max_steps, control_hz)`.
-    fn spec(&self) -> PyResult<(String, Vec<(String, usize)>, usize, f32)> {
+    fn spec(&self) -> PyResult<SpecTuple> {
         guard("Env.spec", || {
             Ok(spec_tuple(lock(&self.env, "env")?.as_ref()))
         })
@@ -372,6 +375,12 @@ impl VecCore {
             return Err(env_err(EnvError::NotReset));
         }
         let n = self.envs.len();
+        if actions.len() != n {
+            return Err(PyValueError::new_err(format!(
+                "{} actions for {n} environments",
+                actions.len()
+            )));
+        }
         let mut out = VecStep {
             obs: Vec::with_capacity(n * self.dim),
             rewards: vec![0.0; n],
@@ -380,7 +389,7 @@ impl VecCore {
             success: vec![0; n],
             autoreset: vec![0; n],
         };
-        for i in 0..n {
+        for (i, action) in actions.iter().enumerate() {
             if self.ended[i] {
                 let seed = self.seeds[i].checked_add(n as u64).ok_or_else(|| {
                     PyValueError::new_err(format!(
@@ -395,7 +404,7 @@ impl VecCore {
                 out.autoreset[i] = 1;
                 continue;
             }
-            let s = self.envs[i].step(&actions[i]).map_err(env_err)?;
+            let s = self.envs[i].step(action).map_err(env_err)?;
             out.obs.extend(s.obs.state);
             out.rewards[i] = s.reward;
             out.terminated[i] = u8::from(s.terminated);
@@ -447,7 +456,7 @@ impl PyVecEnv {
     }
 
     /// The spec of the (identical) sub-environments, as `Env.spec`.
-    fn spec(&self) -> PyResult<(String, Vec<(String, usize)>, usize, f32)> {
+    fn spec(&self) -> PyResult<SpecTuple> {
         guard("VecEnv.spec", || {
             Ok(spec_tuple(lock(&self.core, "vector env")?.envs[0].as_ref()))
         })
