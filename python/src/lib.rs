@@ -1,9 +1,9 @@
 //! `segbench._native`: the Rust half of the `segbench` Python package (pyo3, built by maturin
 //! with the stable ABI so one wheel serves Python 3.9+).
 //!
-//! It exposes the native rapier3d tasks ([`PyEnv`]), N of them stepped in one call
-//! ([`PyVecEnv`]), their scripted experts ([`PyExpert`]), `segbench collect` ([`collect`])
-//! and the dataset reader ([`read_dataset`]). The Gymnasium classes, spaces and numpy views are
+//! It exposes the native rapier3d tasks (`Env`), N of them stepped in one call (`VecEnv`),
+//! their scripted experts (`Expert`), `segbench collect` (`collect`) and the dataset reader
+//! (`read_dataset`), under their Python names. The Gymnasium classes, spaces and numpy views are
 //! the pure-Python half (`python/segbench/`), so this layer stays a thin, typed boundary:
 //! observations and actions cross as little-endian float32 `bytes` (no numpy C API, which the
 //! stable ABI cannot use before 3.11), every misuse the Rust side detects is a `ValueError`
