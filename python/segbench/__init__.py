@@ -31,6 +31,8 @@ __all__ = [
     "SegbenchVectorEnv",
     "collect",
     "env_id",
+    "make",
+    "make_vec",
     "read_dataset",
     "register_envs",
     "task_ids",
@@ -47,6 +49,28 @@ def task_ids():
 def env_id(task):
     """The Gymnasium id of a task: ``segbench/<task>``."""
     return f"{NAMESPACE}/{task}"
+
+
+def canonical(task):
+    """The registered id of a task id or bare name (``lift_cube`` -> ``lift_cube-v0``); an
+    unknown one is a ``ValueError`` listing the native ids (Gymnasium's own lookup does not)."""
+    return _native.Env(task).spec()[0]
+
+
+def make(task, **kwargs):
+    """``gymnasium.make`` of a native task by id or bare name, with segbench's error for an
+    unknown one."""
+    import gymnasium
+
+    return gymnasium.make(env_id(canonical(task)), **kwargs)
+
+
+def make_vec(task, num_envs, **kwargs):
+    """``gymnasium.make_vec`` of a native task: ``num_envs`` envs stepped in Rust in one call."""
+    import gymnasium
+
+    kwargs.setdefault("vectorization_mode", "vector_entry_point")
+    return gymnasium.make_vec(env_id(canonical(task)), num_envs=num_envs, **kwargs)
 
 
 def collect(task, episodes, out):

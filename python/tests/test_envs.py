@@ -159,8 +159,20 @@ def test_unknown_ids_list_the_registered_ones():
     assert "nope" in msg and all(t in msg for t in TASKS), msg
     with pytest.raises(ValueError, match="robosuite"):
         segbench.SegbenchEnv("robosuite_lift-v0")
-    with pytest.raises(gym.error.Error):
+    # Gymnasium's own lookup names the id but not the alternatives; segbench.make lists them.
+    with pytest.raises(gym.error.Error, match="nope"):
         gym.make("segbench/nope-v0")
+    with pytest.raises(ValueError, match="unknown task `nope` .known: reach_target-v0, push_button-v0"):
+        segbench.make("nope")
+    with pytest.raises(ValueError, match="unknown task `nope`"):
+        segbench.make_vec("nope", 2)
+
+
+def test_make_helpers_accept_bare_names():
+    env = segbench.make("lift_cube")
+    assert env.spec.id == "segbench/lift_cube-v0"
+    venv = segbench.make_vec("lift_cube", 2)
+    assert isinstance(venv.unwrapped, segbench.SegbenchVectorEnv) and venv.num_envs == 2
 
 
 def test_misuse_raises_value_error_with_the_rust_message():
