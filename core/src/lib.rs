@@ -21,5 +21,5 @@ pub use action::{Action, ACTION_DIM};
 pub use env::{Env, EnvSpec, Expert, Step};
 pub use error::{CoreError, EnvError};
 pub use obs::{ObsField, ObsLayout, Observation};
-pub use policy::{ObsHistory, Policy, PolicyError, Telemetry};
+pub use policy::{ObsHistory, PlannedTrajectory, Policy, PolicyError, Telemetry};
 pub use record::EpisodeRecord;

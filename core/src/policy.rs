@@ -54,6 +54,24 @@ pub struct Telemetry {
     pub values: BTreeMap<String, f64>,
     /// Name of the discrete branch taken in the last step, if the policy has branches.
     pub branch: Option<String>,
+    /// Trajectories the policy predicted in the last step (SegDiff: `tau_rand`, `tau_prior`,
+    /// `buffer`, `executed`; chunked policies: `chunk`), in absolute action space. Filled
+    /// only after [`Policy::set_detailed_telemetry`]`(true)`: rollout traces need them, a
+    /// plain evaluation does not pay for decoding and copying them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub plans: Vec<PlannedTrajectory>,
+    /// The keypose (segment end) or keyframe the policy is heading to, where it has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<Action>,
+}
+
+/// One named trajectory a policy predicted at a control step (see [`Telemetry::plans`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannedTrajectory {
+    /// What the trajectory is (`tau_rand`, `tau_prior`, `buffer`, `executed`, `chunk`, ...).
+    pub name: String,
+    /// Its actions, first = the next step's.
+    pub actions: Vec<Action>,
 }
 
 /// Errors a policy reports to the harness.
@@ -93,6 +111,9 @@ pub trait Policy: Send {
     fn telemetry(&self) -> Vec<Telemetry> {
         Vec::new()
     }
+    /// Asks for [`Telemetry::plans`] and [`Telemetry::target`] from now on (rollout traces);
+    /// policies without predicted trajectories ignore it. Never changes the actions.
+    fn set_detailed_telemetry(&mut self, _on: bool) {}
 }
 
 #[cfg(test)]

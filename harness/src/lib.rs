@@ -16,9 +16,11 @@ pub mod limits;
 pub mod machine;
 pub mod progress;
 pub mod regress;
+pub mod report;
 pub mod results;
 pub mod rollout;
 pub mod stats;
 pub mod sweep;
+pub mod trace;
 
 pub use error::HarnessError;

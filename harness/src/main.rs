@@ -134,6 +134,11 @@ enum Cmd {
         /// Environments in lockstep (policy batch).
         #[arg(long, default_value_t = 25)]
         n_envs: usize,
+        /// Trace the first N episodes: per step observation, action, predicted trajectories,
+        /// branch and telemetry, in `traces/` beside eval_info.json (README "Traces and the
+        /// HTML report").
+        #[arg(long, default_value_t = 0)]
+        trace: usize,
         /// Output eval_info.json (default: next to the checkpoint).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -156,6 +161,26 @@ enum Cmd {
         /// Variant whose models give the reconstruction histogram (default: the first with data).
         #[arg(long)]
         recon_variant: Option<String>,
+    },
+    /// One static HTML page of a sweep (tables, plots, traces, training curves, machine):
+    /// writes DIR/report.html.
+    Report {
+        /// Sweep output directory (results/<sweep>).
+        dir: PathBuf,
+    },
+    /// Figure of one traced episode (`eval --trace N` writes traces/episode_NNNN.json.gz).
+    PlotTrace {
+        /// The trace file.
+        trace: PathBuf,
+        /// A second trace drawn beside it (e.g. a failure next to a success).
+        #[arg(long)]
+        against: Option<PathBuf>,
+        /// Demo dataset whose paths are drawn underneath.
+        #[arg(long)]
+        demos: Option<PathBuf>,
+        /// Output PNG (default: the trace's path with .png).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Run a sweep and check its success rates against a committed reference CSV (fails on a
     /// significant drop); `--update` rewrites the reference.
@@ -254,6 +279,7 @@ fn main() -> Result<()> {
             sets,
             episodes,
             n_envs,
+            trace,
             out,
         } => {
             let overrides = cmd::eval::EvalOverrides {
@@ -267,6 +293,7 @@ fn main() -> Result<()> {
             let rollout = RolloutConfig {
                 episodes,
                 n_envs,
+                trace,
                 ..Default::default()
             };
             cmd::eval::run(checkpoint, task, overrides, rollout, out)?
@@ -278,6 +305,13 @@ fn main() -> Result<()> {
             extra_x,
             recon_variant,
         } => cmd::plot::run(&dir, &extra_x, recon_variant.as_deref())?,
+        Cmd::Report { dir } => cmd::report::run(&dir)?,
+        Cmd::PlotTrace {
+            trace,
+            against,
+            demos,
+            out,
+        } => cmd::report::plot_trace(&trace, against.as_deref(), demos.as_deref(), out)?,
         Cmd::Regress(args) => cmd::regress::run(&args, threads)?,
         Cmd::Policies => cmd::policies::run(),
         Cmd::Keyposes {

@@ -165,6 +165,19 @@ pub struct TrainInfo {
     pub train_s: f64,
     /// Weights file written.
     pub weights: String,
+    /// The learning curve: the mean loss of every reporting window (1/50 of the run), as
+    /// the trainer reported it. Empty in files written before it existed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub loss_curve: Vec<LossPoint>,
+}
+
+/// One point of a learning curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossPoint {
+    /// Optimisation steps done.
+    pub step: u64,
+    /// Mean training loss over the window ending at `step`.
+    pub loss: f32,
 }
 
 /// `job.json`: a sweep training job's finished marker.

@@ -13,7 +13,8 @@ use rayon::prelude::*;
 use segbench_core::{Action, Env, EpisodeRecord, ObsHistory, Policy};
 
 use crate::error::HarnessError;
-use crate::limits::{range, MAX_ENVS, MAX_EPISODES};
+use crate::limits::{range, MAX_ENVS, MAX_EPISODES, MAX_TRACE};
+use crate::trace::{TraceStep, TracedEpisode};
 
 /// Settings of one evaluation run.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -27,6 +28,16 @@ pub struct RolloutConfig {
     pub seed_base: u64,
     /// Keep at most this many past observations per environment (>= the policy's n_obs_steps).
     pub history: usize,
+    /// Trace the first `trace` episodes (`segbench eval --trace N`, `trace = N` in a sweep's
+    /// `[eval]`; [`crate::trace`]). Left out of the serialised form when 0, so evaluation
+    /// keys of untraced runs are what they were before traces existed; a traced run has its
+    /// own key (its output has the traces).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub trace: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Default for RolloutConfig {
@@ -36,6 +47,7 @@ impl Default for RolloutConfig {
             n_envs: 25,
             seed_base: 100_000,
             history: 2,
+            trace: 0,
         }
     }
 }
@@ -48,6 +60,17 @@ impl RolloutConfig {
         }
         if !(1..=MAX_ENVS).contains(&self.n_envs) {
             return Err(invalid("n_envs", self.n_envs, &range(MAX_ENVS)));
+        }
+        if self.trace > self.episodes.min(MAX_TRACE) {
+            return Err(invalid(
+                "trace",
+                self.trace,
+                &format!(
+                    "0 ..= {} (at most the episodes, {}, and at most {MAX_TRACE})",
+                    self.episodes.min(MAX_TRACE),
+                    self.episodes
+                ),
+            ));
         }
         if self.seed_base < 100_000 {
             return Err(invalid(
@@ -77,18 +100,36 @@ struct Slot {
     start: Instant,
     latency_ms: f64,
     counters: std::collections::BTreeMap<String, f64>,
+    /// The episode's steps so far, when it is traced.
+    trace: Option<Vec<TraceStep>>,
 }
 
 /// Runs `cfg.episodes` episodes of `policy` on environments made by `make_env`, calling
 /// `on_episode` after each finished episode (for progress bars). Records come back ordered
-/// by episode index.
+/// by episode index. Traces (`cfg.trace > 0`) are dropped; [`evaluate_traced`] hands them
+/// out.
 pub fn evaluate(
     make_env: &dyn Fn() -> Result<Box<dyn Env>, HarnessError>,
     policy: &mut dyn Policy,
     cfg: &RolloutConfig,
     on_episode: &mut dyn FnMut(&EpisodeRecord),
 ) -> Result<Vec<EpisodeRecord>, HarnessError> {
+    evaluate_traced(make_env, policy, cfg, on_episode, &mut |_| Ok(()))
+}
+
+/// [`evaluate`], also calling `on_trace` with each of the first `cfg.trace` episodes'
+/// traces as it finishes (so at most `n_envs` traces are in memory at once). Tracing turns
+/// on the policy's detailed telemetry, which never changes its actions: a traced and an
+/// untraced evaluation give the same records (tested).
+pub fn evaluate_traced(
+    make_env: &dyn Fn() -> Result<Box<dyn Env>, HarnessError>,
+    policy: &mut dyn Policy,
+    cfg: &RolloutConfig,
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+    on_trace: &mut dyn FnMut(TracedEpisode) -> Result<(), HarnessError>,
+) -> Result<Vec<EpisodeRecord>, HarnessError> {
     cfg.validate()?;
+    policy.set_detailed_telemetry(cfg.trace > 0);
     let n_slots = cfg.n_envs.min(cfg.episodes);
     let keep = cfg.history.max(policy.n_obs_steps()).max(1);
     let mut slots = Vec::with_capacity(n_slots);
@@ -102,6 +143,7 @@ pub fn evaluate(
             start: Instant::now(),
             latency_ms: 0.0,
             counters: Default::default(),
+            trace: None,
         });
     }
     policy.reset(n_slots, cfg.seed_base)?;
@@ -126,8 +168,17 @@ pub fn evaluate(
             }
             .into());
         }
-        let telemetry = policy.telemetry();
+        let mut telemetry = policy.telemetry();
         let active = slots.iter().filter(|s| s.episode.is_some()).count().max(1);
+        // Traced slots keep the observation they acted on (stepping replaces it).
+        let acted_on: Vec<Option<Vec<f32>>> = slots
+            .iter()
+            .map(|s| {
+                s.trace
+                    .as_ref()
+                    .and_then(|_| s.history.current().map(|o| o.state.clone()))
+            })
+            .collect();
         let results: Vec<Option<Result<segbench_core::Step, segbench_core::EnvError>>> = slots
             .par_iter_mut()
             .zip(actions.par_iter())
@@ -140,6 +191,25 @@ pub fn evaluate(
             slot.steps += 1;
             slot.ret += step.reward;
             slot.latency_ms += dt_ms / active as f64;
+            if let (Some(steps), Some(obs)) = (slot.trace.as_mut(), acted_on[i].clone()) {
+                let t = telemetry.get_mut(i).map(std::mem::take).unwrap_or_default();
+                steps.push(TraceStep {
+                    t: slot.steps - 1,
+                    obs,
+                    action: actions[i],
+                    reward: step.reward,
+                    branch: t.branch.clone(),
+                    values: t.values.clone(),
+                    plans: t.plans,
+                    target: t.target,
+                    latency_ms: dt_ms / active as f64,
+                });
+                telemetry[i] = segbench_core::Telemetry {
+                    values: t.values,
+                    branch: t.branch,
+                    ..Default::default()
+                };
+            }
             if let Some(t) = telemetry.get(i) {
                 if let Some(b) = &t.branch {
                     *slot.counters.entry(format!("branch.{b}")).or_default() += 1.0;
@@ -164,6 +234,14 @@ pub fn evaluate(
                     counters: std::mem::take(&mut slot.counters),
                 };
                 on_episode(&rec);
+                if let Some(steps) = slot.trace.take() {
+                    on_trace(TracedEpisode {
+                        episode: ep,
+                        seed: rec.seed,
+                        success: rec.success,
+                        steps,
+                    })?;
+                }
                 records[ep] = Some(rec);
                 if next_episode < cfg.episodes {
                     start_episode(slot, i, next_episode, cfg, policy)?;
@@ -192,6 +270,7 @@ fn start_episode(
     slot.latency_ms = 0.0;
     slot.start = Instant::now();
     slot.counters.clear();
+    slot.trace = (episode < cfg.trace).then(Vec::new);
     Ok(())
 }
 

@@ -5,7 +5,7 @@
 //! a fraction), with the inference overrides and the checkpoint they applied to. [`eval`] is
 //! the library call (sweeps run it); [`run`] is the subcommand around it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use segbench_core::EpisodeRecord;
 use segbench_envs::registry as envs;
@@ -14,7 +14,10 @@ use crate::checkpoint::{resolve_checkpoint, Checkpoint};
 use crate::error::HarnessError;
 use crate::progress;
 use crate::results::{write_result, Aggregated, EvalInfo, EVAL_INFO};
-use crate::rollout::{evaluate, RolloutConfig};
+use crate::rollout::{evaluate_traced, RolloutConfig};
+use crate::trace::{
+    trace_path, write_trace, EpisodeTrace, TracedEpisode, TRACE_SCHEMA, TRACE_VERSION,
+};
 
 /// What to evaluate.
 #[derive(Debug, Clone)]
@@ -31,11 +34,35 @@ pub struct EvalJob {
     pub out: Option<PathBuf>,
 }
 
-/// Runs an evaluation; `on_episode` sees each finished episode.
+/// Runs an evaluation; `on_episode` sees each finished episode. Traces (`rollout.trace`)
+/// go to `traces/` beside `job.out`.
 pub fn eval(
     job: &EvalJob,
     on_episode: &mut dyn FnMut(&EpisodeRecord),
 ) -> Result<EvalInfo, HarnessError> {
+    let trace_dir = job
+        .out
+        .as_ref()
+        .map(|o| o.parent().unwrap_or(Path::new(".")).to_path_buf());
+    eval_traced(job, trace_dir.as_deref(), on_episode)
+}
+
+/// [`eval`] with traces written under `trace_dir` (`<trace_dir>/traces/episode_NNNN.json.gz`)
+/// whatever `job.out` is: sweeps write eval_info.json themselves.
+pub fn eval_traced(
+    job: &EvalJob,
+    trace_dir: Option<&Path>,
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+) -> Result<EvalInfo, HarnessError> {
+    // Without a directory there is nowhere to put the traces: refuse before any compute.
+    if job.rollout.trace > 0 && trace_dir.is_none() {
+        return Err(HarnessError::Invalid {
+            what: "trace".into(),
+            value: job.rollout.trace.to_string(),
+            accepted: "0 when the evaluation writes no eval_info.json".into(),
+        });
+    }
+    let trace_dir = trace_dir.filter(|_| job.rollout.trace > 0);
     let ckpt = Checkpoint::open(&job.checkpoint)?;
     let task = job.task.as_deref().unwrap_or(&ckpt.meta.task);
     let device = candle_core::Device::Cpu;
@@ -45,8 +72,31 @@ pub fn eval(
     let task_id = envs::canonical_id(task)?;
     let make =
         || -> Result<Box<dyn segbench_core::Env>, HarnessError> { Ok(envs::make(&task_id)?) };
+    let layout = ckpt.meta.obs_layout.clone();
     let t0 = std::time::Instant::now();
-    let records = evaluate(&make, policy.as_mut(), &job.rollout, on_episode)?;
+    let records = evaluate_traced(
+        &make,
+        policy.as_mut(),
+        &job.rollout,
+        on_episode,
+        &mut |ep: TracedEpisode| {
+            let Some(dir) = trace_dir else { return Ok(()) };
+            let trace = EpisodeTrace {
+                schema: TRACE_SCHEMA.into(),
+                version: TRACE_VERSION,
+                task: task_id.clone(),
+                policy: ckpt.meta.policy.clone(),
+                checkpoint: ckpt.weights.display().to_string(),
+                overrides: job.overrides.iter().cloned().collect(),
+                layout: layout.clone(),
+                episode: ep.episode,
+                seed: ep.seed,
+                success: ep.success,
+                steps: ep.steps,
+            };
+            write_trace(&trace_path(dir, ep.episode), &trace)
+        },
+    )?;
     let info = EvalInfo {
         task: task_id.clone(),
         policy: policy.name().to_string(),

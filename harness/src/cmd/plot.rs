@@ -512,7 +512,7 @@ pub struct PlotReport {
 
 /// Draws into a temporary `.png` sibling (the backend picks the format from the
 /// extension) and renames it over `path`, so a figure is never seen half-written.
-fn publish(
+pub(crate) fn publish(
     path: &Path,
     draw: impl FnOnce(&Path) -> Result<(), HarnessError>,
 ) -> Result<(), HarnessError> {

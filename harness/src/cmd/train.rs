@@ -19,7 +19,7 @@ use segbench_policies::samples::TrainEpisode;
 use crate::atomic::write_atomic;
 use crate::error::{policy_err, HarnessError};
 use crate::progress;
-use crate::results::{weights_path, write_result, TrainInfo, TRAIN_INFO};
+use crate::results::{weights_path, write_result, LossPoint, TrainInfo, TRAIN_INFO};
 
 /// What to train.
 #[derive(Debug, Clone)]
@@ -137,7 +137,17 @@ pub fn train(
         out: &weights,
     };
     let t0 = std::time::Instant::now();
-    let out = (entry.train)(&req, progress).map_err(|e| policy_err(&job.policy, e))?;
+    let mut loss_curve = Vec::new();
+    let out = (entry.train)(&req, &mut |p: TrainProgress| {
+        if p.mean_loss.is_finite() {
+            loss_curve.push(LossPoint {
+                step: p.step,
+                loss: p.mean_loss,
+            });
+        }
+        progress(p)
+    })
+    .map_err(|e| policy_err(&job.policy, e))?;
     let info = TrainInfo {
         policy: job.policy.clone(),
         task,
@@ -156,6 +166,7 @@ pub fn train(
         summary: out.summary,
         train_s: t0.elapsed().as_secs_f64(),
         weights: out.weights.display().to_string(),
+        loss_curve,
     };
     write_result(&job.out.join(TRAIN_INFO), &info)?;
     if let Some(csv_path) = &job.dump_recon {

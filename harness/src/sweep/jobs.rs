@@ -13,14 +13,16 @@ use super::graph::{CollectNode, EvalNode, JobGraph, TrainNode};
 use super::keys::{canonical_json, short, DEMO_SEED_SCHEME};
 use super::shard::Shard;
 use super::status::{describe_eval, describe_train};
+use crate::atomic::write_atomic;
 use crate::cmd::collect::collect;
-use crate::cmd::eval::{eval, EvalJob};
+use crate::cmd::eval::{eval_traced, EvalJob};
 use crate::cmd::train::{train, TrainJob};
 use crate::error::{io_err, HarnessError};
 use crate::results::{
     collect_marker_path, read_result, weights_path, write_result, CollectMarker, EvalInfo,
     ResolvedConfig, SweepJob, TrainMarker, EVAL_INFO, RECON_CSV, RESOLVED_CONFIG, TRAIN_MARKER,
 };
+use crate::trace::TRACE_DIR;
 
 /// Collects a dataset under a name private to this process, then publishes it by rename.
 pub fn run_collect(out: &Path, c: &CollectNode, shard: Shard) -> Result<(), HarnessError> {
@@ -166,7 +168,10 @@ pub fn run_eval(
     let mut info: EvalInfo = match reuse {
         // Same key: same model, task, overrides and rollout, so the same (deterministic)
         // episodes; copy them instead of rolling out again.
-        Some(src) => read_result(&src.join(EVAL_INFO))?,
+        Some(src) => {
+            copy_traces(src, &dir)?;
+            read_result(&src.join(EVAL_INFO))?
+        }
         None => {
             let job = EvalJob {
                 checkpoint: weights_path(&out.join(t.rel_dir())),
@@ -177,7 +182,7 @@ pub fn run_eval(
             };
             let desc = describe_eval(e);
             let (mut ok, mut n) = (0usize, 0usize);
-            eval(&job, &mut |r| {
+            eval_traced(&job, Some(&dir), &mut |r| {
                 n += 1;
                 ok += usize::from(r.success);
                 bar.set_message(format!("{desc} {ok}/{n}"));
@@ -189,4 +194,27 @@ pub fn run_eval(
     info.sweep_job = Some(job);
     write_result(&dir.join(EVAL_INFO), &info)?;
     Ok(info.aggregated.success_rate)
+}
+
+/// Copies a reused evaluation's traces (if it has any) into `dir/traces`, each file
+/// atomically, so a reused cell has the same traces as the cell it copies.
+fn copy_traces(src: &Path, dir: &Path) -> Result<(), HarnessError> {
+    let from = src.join(TRACE_DIR);
+    let Ok(entries) = std::fs::read_dir(&from) else {
+        return Ok(());
+    };
+    let io = |path: &Path, source| HarnessError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| io(&from, e))?;
+        let name = entry.file_name();
+        if !name.to_string_lossy().ends_with(".json.gz") {
+            continue;
+        }
+        let bytes = std::fs::read(entry.path()).map_err(|e| io(&entry.path(), e))?;
+        write_atomic(&dir.join(TRACE_DIR).join(name), &bytes)?;
+    }
+    Ok(())
 }

@@ -11,12 +11,12 @@
 
 use std::time::Instant;
 
-use segbench_core::{Action, ObsHistory, Telemetry};
+use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
 use crate::act::config::ActInference;
 use crate::act::{ActModel, POLICY_NAME};
 use crate::codec::ENC_DIM;
-use crate::common::chunk_exec::ChunkExecutor;
+use crate::common::chunk_exec::{chunk_plan, ChunkExecutor};
 use crate::common::ensemble::EnsembleWeights;
 use crate::common::error::{EngineError, Result};
 use crate::common::slots::{slot_policy, SlotState, Slots};
@@ -25,6 +25,8 @@ use crate::common::slots::{slot_policy, SlotState, Slots};
 struct Slot {
     /// Queued or overlapping predictions.
     exec: ChunkExecutor,
+    /// The chunk predicted this step, for detailed telemetry.
+    plan: Option<PlannedTrajectory>,
     telemetry: Telemetry,
 }
 
@@ -32,6 +34,7 @@ impl Slot {
     fn new() -> Self {
         Slot {
             exec: ChunkExecutor::new(),
+            plan: None,
             telemetry: Telemetry::default(),
         }
     }
@@ -101,6 +104,9 @@ impl ActPolicy {
             let cdim = k * ENC_DIM;
             for (j, &i) in predict.iter().enumerate() {
                 let chunk = &out[j * cdim..(j + 1) * cdim];
+                if self.slots.detail() {
+                    self.slots[i].plan = Some(chunk_plan(chunk)?);
+                }
                 self.slots[i]
                     .exec
                     .add(te, chunk, self.inference.n_action_steps)?;
@@ -124,6 +130,7 @@ impl ActPolicy {
                 t.values.insert("batch".into(), predict.len() as f64);
             }
             let a = slot.exec.next_action(te, weights, &mut t)?;
+            t.plans.extend(slot.plan.take());
             slot.telemetry = t;
             actions.push(a);
         }

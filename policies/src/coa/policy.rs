@@ -12,12 +12,12 @@
 
 use std::time::Instant;
 
-use segbench_core::{Action, ObsHistory, Telemetry};
+use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
 use crate::coa::config::CoaInference;
 use crate::coa::ensemble::ReverseEnsemble;
 use crate::coa::model::{CoaModel, StopReason, POLICY_NAME};
-use crate::codec::{decode, ENC_DIM};
+use crate::codec::{decode, decode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
 use crate::common::slots::{slot_policy, SlotState, Slots};
 
@@ -104,6 +104,7 @@ impl CoaPolicy {
         let infer_ms = t0.elapsed().as_secs_f64() * 1e3;
         let width = self.model.meta.tokens.chain_len;
         let inf = self.inference.clone();
+        let detail = self.slots.detail();
         let mut actions = Vec::with_capacity(obs.len());
         for (slot, chain) in self.slots.iter_mut().zip(&chains) {
             let ens = slot
@@ -131,6 +132,20 @@ impl CoaPolicy {
                 ),
                 ..Default::default()
             };
+            if detail {
+                // The chain runs from the keyframe back to the current step; traces keep
+                // trajectories in time order, so it is reversed here.
+                let mut rows = chain.actions.clone();
+                self.model.meta.act_norm.unnormalize_slice(&mut rows)?;
+                let mut chain_actions = decode_all(&rows)
+                    .map_err(|e| EngineError::invalid("CoA chain", e, "decodable actions"))?;
+                t.target = chain_actions.first().copied();
+                chain_actions.reverse();
+                t.plans.push(PlannedTrajectory {
+                    name: "chain".to_string(),
+                    actions: chain_actions,
+                });
+            }
             for (k, v) in [
                 ("chain_len", chain.len() as f64),
                 ("guard_advances", step.advances as f64),

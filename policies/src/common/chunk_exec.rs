@@ -6,7 +6,7 @@
 
 use std::collections::VecDeque;
 
-use segbench_core::{Action, ObsHistory, Telemetry};
+use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
 use crate::codec::{decode, decode_all, ENC_DIM};
 use crate::common::ensemble::{EnsembleWeights, TemporalEnsembler};
@@ -81,6 +81,17 @@ impl ChunkExecutor {
         })?;
         decode(&row).map_err(|e| EngineError::invalid("ensembled action", e, "a decodable action"))
     }
+}
+
+/// A predicted chunk (unnormalised encoded rows) as the `chunk` trajectory of detailed
+/// telemetry.
+pub fn chunk_plan(rows: &[f32]) -> Result<PlannedTrajectory> {
+    let actions = decode_all(rows)
+        .map_err(|e| EngineError::invalid("predicted chunk", e, "decodable actions"))?;
+    Ok(PlannedTrajectory {
+        name: "chunk".to_string(),
+        actions,
+    })
 }
 
 /// Appends the last `n_frames` frames of `hist` (padded with its oldest frame) to `rows`,

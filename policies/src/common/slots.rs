@@ -18,12 +18,26 @@ pub trait SlotState {
 }
 
 /// One [`SlotState`] per environment of the batch (empty until reset); derefs to the slice.
+/// `detail` is the policy's [`segbench_core::Policy::set_detailed_telemetry`] switch: kept
+/// here so that every policy built on slots has it without a field of its own.
 #[derive(Debug)]
-pub struct Slots<S>(Vec<S>);
+pub struct Slots<S>(Vec<S>, bool);
 
 impl<S> Default for Slots<S> {
     fn default() -> Self {
-        Slots(Vec::new())
+        Slots(Vec::new(), false)
+    }
+}
+
+impl<S> Slots<S> {
+    /// Whether the policy should fill telemetry's trajectories and target.
+    pub fn detail(&self) -> bool {
+        self.1
+    }
+
+    /// Sets [`detail`](Self::detail).
+    pub fn set_detail(&mut self, on: bool) {
+        self.1 = on;
     }
 }
 
@@ -126,6 +140,10 @@ macro_rules! slot_policy {
 
             fn telemetry(&self) -> Vec<segbench_core::Telemetry> {
                 self.slots.telemetry()
+            }
+
+            fn set_detailed_telemetry(&mut self, on: bool) {
+                self.slots.set_detail(on);
             }
         }
     };

@@ -26,10 +26,10 @@ use candle_core::Tensor;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use segbench_core::{Action, ObsHistory, Telemetry};
+use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
 use crate::codec::ENC_DIM;
-use crate::common::chunk_exec::{history_rows_strided, ChunkExecutor};
+use crate::common::chunk_exec::{chunk_plan, history_rows_strided, ChunkExecutor};
 use crate::common::ensemble::EnsembleWeights;
 use crate::common::error::Result;
 use crate::common::hold::ActionHold;
@@ -45,6 +45,8 @@ struct Slot {
     exec: ChunkExecutor,
     /// The action being held (`hold_steps > 1`).
     hold: ActionHold,
+    /// The window predicted this step, for detailed telemetry.
+    plan: Option<PlannedTrajectory>,
     telemetry: Telemetry,
 }
 
@@ -54,6 +56,7 @@ impl Slot {
             rng: ChaCha8Rng::seed_from_u64(seed),
             exec: ChunkExecutor::new(),
             hold: ActionHold::default(),
+            plan: None,
             telemetry: Telemetry::default(),
         }
     }
@@ -135,6 +138,9 @@ impl DpPolicy {
             let first = (to - 1) * ENC_DIM;
             for (j, &i) in predict.iter().enumerate() {
                 let future = &out[j * tdim + first..(j + 1) * tdim];
+                if self.slots.detail() {
+                    self.slots[i].plan = Some(chunk_plan(future)?);
+                }
                 self.slots[i]
                     .exec
                     .add(te, future, self.inference.n_action_steps)?;
@@ -169,6 +175,7 @@ impl DpPolicy {
                 t.values.insert("batch".into(), predict.len() as f64);
             }
             let a = slot.exec.next_action(te, weights, &mut t)?;
+            t.plans.extend(slot.plan.take());
             if hold > 1 {
                 t.values.insert("held".into(), 0.0);
             }

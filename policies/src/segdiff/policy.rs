@@ -27,7 +27,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use segbench_core::traj::resample_actions;
-use segbench_core::{Action, ObsHistory, Telemetry};
+use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
 use crate::codec::{decode_all, encode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
@@ -155,6 +155,14 @@ impl SegDiffPolicy {
         &self.model
     }
 
+    /// A normalised `L x ENC_DIM` trajectory (a buffer or a denoised sample) as actions.
+    fn decode_normalized(&self, traj: &[f32]) -> Result<Vec<Action>> {
+        let mut t = traj.to_vec();
+        self.model.model.spec.act_norm.unnormalize_slice(&mut t)?;
+        decode_all(&t)
+            .map_err(|e| EngineError::invalid("predicted trajectory", e, "decodable actions"))
+    }
+
     /// Has the slot's end effector reached its keypose (segment end)?
     fn arrived(&self, slot: &Slot, obs: &[f32]) -> bool {
         let Some(k) = slot.keypose else { return false };
@@ -230,6 +238,7 @@ impl SegDiffPolicy {
                     slot.queue.push_back(k);
                     slot.telemetry = Telemetry {
                         branch: Some("keypose".to_string()),
+                        target: Some(k),
                         ..Default::default()
                     };
                     continue;
@@ -310,6 +319,7 @@ impl SegDiffPolicy {
             // 3. Combine and update buffers.
             let mut interp_ms = 0.0;
             let n_rand = rand_rows.len();
+            let detail = self.slots.detail();
             for (j, &i) in predict.iter().enumerate() {
                 let r = rand_rows
                     .iter()
@@ -320,6 +330,23 @@ impl SegDiffPolicy {
                     .position(|&x| x == j)
                     .map(|p| &out[(n_rand + p) * tdim..(n_rand + p + 1) * tdim]);
                 let slot_buf = self.slots[i].buffer.clone();
+                // Rollout traces (detailed telemetry): every trajectory DTE chose from, in
+                // action space, before the buffer is replaced.
+                let mut plans = Vec::new();
+                if detail {
+                    for (name, traj) in [
+                        ("tau_rand", r),
+                        ("tau_prior", p),
+                        ("buffer", slot_buf.as_deref()),
+                    ] {
+                        if let Some(traj) = traj {
+                            plans.push(PlannedTrajectory {
+                                name: name.to_string(),
+                                actions: self.decode_normalized(traj)?,
+                            });
+                        }
+                    }
+                }
                 let o = combine(
                     mode,
                     self.inference.eta,
@@ -354,6 +381,15 @@ impl SegDiffPolicy {
                     branch: Some(o.branch.name().to_string()),
                     ..Default::default()
                 };
+                if detail {
+                    plans.push(PlannedTrajectory {
+                        name: "executed".to_string(),
+                        actions: actions.clone(),
+                    });
+                    t.plans = plans;
+                    t.target = actions.last().copied();
+                }
+                t.values.insert("delta".into(), f64::from(self.delta));
                 if let Some(v) = o.d_valid {
                     t.values.insert("d_valid".into(), f64::from(v));
                 }
