@@ -14,12 +14,14 @@ SEGBENCH := target/release/segbench
 .PHONY: setup setup-system build release demo test fmt-check clippy unit doc bench check-experts clean-results
 
 # setup-system: what compiling needs (Debian packages); setup: also the Python venv the
-# tests embed. Clippy and rustdoc need only the first.
+# tests embed and the headless Chromium the report test drives. Clippy and rustdoc need only
+# the first.
 setup-system:
 	bash scripts/setup_system.sh
 
 setup: setup-system
 	bash scripts/setup_python.sh
+	bash scripts/setup_browser.sh
 
 build: setup
 	$(CARGO) build --workspace --all-targets

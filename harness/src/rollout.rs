@@ -308,9 +308,16 @@ mod tests {
             ..base.clone()
         });
         assert!(e.contains("n_envs") && e.contains("1 ..= 1024"), "{e}");
+        let e = err(RolloutConfig {
+            episodes: 10,
+            trace: 11,
+            ..base.clone()
+        });
+        assert!(e.contains("trace") && e.contains("0 ..= 10"), "{e}");
         RolloutConfig {
             episodes: MAX_EPISODES,
             n_envs: MAX_ENVS,
+            trace: MAX_TRACE,
             ..base
         }
         .validate()

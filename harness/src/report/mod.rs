@@ -22,7 +22,8 @@ use crate::error::HarnessError;
 /// The report's file name inside the results directory.
 pub const REPORT_FILE: &str = "report.html";
 
-/// The template (autoescaped: its name ends in `.html`).
+/// The template (autoescaped: its name ends in `.html`; only the `data:` URIs, which this
+/// module builds from base64 alone, are marked safe).
 const TEMPLATE: &str = include_str!("page.html");
 
 /// Renders `page` to HTML.

@@ -11,6 +11,7 @@ mod bench_smoke;
 mod determinism;
 mod keyposes;
 mod regress;
+mod report;
 mod slurm;
 mod sweep_config;
 mod sweep_run;
