@@ -14,6 +14,8 @@ pub const MAX_EPISODES: usize = 100_000;
 /// Most episodes one evaluation traces (`--trace`, `[eval] trace`): a SegDiff trace is
 /// ~0.3-1 MB on disk and a few MB in memory while its episode runs.
 pub const MAX_TRACE: usize = 1_000;
+/// Most worker processes of one `sweep --jobs` / `regress --jobs` run.
+pub const MAX_JOBS: usize = 256;
 /// Most environments stepped in lockstep by one process.
 pub const MAX_ENVS: usize = 1_024;
 

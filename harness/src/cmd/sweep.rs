@@ -1,16 +1,19 @@
 //! `segbench sweep`: argument handling and printing around [`crate::sweep`]'s expansion
 //! and runner (`--dry-run` lists every job of the shard with its status), its Slurm
-//! submission (`--slurm N`) and the per-shard state of a results directory (`--status`).
+//! submission (`--slurm N`), its worker processes (`--jobs N`, [`crate::sweep::workers`])
+//! and the per-shard state of a results directory (`--status`).
 
 use std::path::{Path, PathBuf};
 
 use crate::error::HarnessError;
-use crate::sweep::graph::load_sweep;
+use crate::limits::MAX_JOBS;
+use crate::sweep::graph::{load_sweep, JobGraph};
 use crate::sweep::run::{run_sweep, RunOptions};
 use crate::sweep::shard::Shard;
-use crate::sweep::shard_state::{recorded_counts, shard_rows, ShardState};
+use crate::sweep::shard_state::{self, recorded_counts, shard_rows, ShardState};
 use crate::sweep::slurm::{submissions, submit, SlurmOptions};
 use crate::sweep::status::{plan_status, Status};
+use crate::sweep::workers::{parse_worker, partition, run_children};
 
 /// `segbench sweep` arguments.
 #[derive(Debug, Clone, clap::Args)]
@@ -50,6 +53,13 @@ pub struct SweepArgs {
     /// failed / killed / missing) from its files; needs no cluster.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "slurm", "shard", "dry_run"])]
     pub status: Option<PathBuf>,
+    /// Run the sweep (or its `--shard`) as N single-threaded worker processes, each taking
+    /// whole training jobs with their evaluations; results are byte-identical to `--jobs 1`.
+    #[arg(long, default_value_t = 1, value_name = "N", conflicts_with = "slurm")]
+    pub jobs: usize,
+    /// Internal: run worker i of n of a `--jobs n` run (set by the parent process).
+    #[arg(long, hide = true, conflicts_with_all = ["slurm", "dry_run"])]
+    pub worker: Option<String>,
 }
 
 /// `segbench sweep ...`.
@@ -68,13 +78,7 @@ pub fn run(args: &SweepArgs, threads: usize) -> Result<(), HarnessError> {
     if let Some(n) = args.slurm {
         return slurm(args, config, n, threads);
     }
-    run_local(
-        config,
-        args.out.clone(),
-        args.shard.as_deref(),
-        args.dry_run,
-        args.replace_stale,
-    )
+    run_local(args, config, threads)
 }
 
 fn slurm(args: &SweepArgs, config: &Path, n: u64, threads: usize) -> Result<(), HarnessError> {
@@ -186,19 +190,29 @@ fn status(dir: &Path) -> Result<(), HarnessError> {
     Ok(())
 }
 
-/// `segbench sweep CONFIG [--out DIR] [--shard i/n] [--dry-run] [--replace-stale]`.
+/// `segbench sweep CONFIG [--out DIR] [--shard i/n] [--jobs N] [--dry-run] [--replace-stale]`.
 ///
 /// Fails (after running everything it could) when any job failed.
-fn run_local(
-    config: &Path,
-    out: Option<PathBuf>,
-    shard: Option<&str>,
-    dry_run: bool,
-    replace_stale: bool,
-) -> Result<(), HarnessError> {
+fn run_local(args: &SweepArgs, config: &Path, threads: usize) -> Result<(), HarnessError> {
+    let (dry_run, replace_stale) = (args.dry_run, args.replace_stale);
+    if !(1..=MAX_JOBS).contains(&args.jobs) {
+        return Err(HarnessError::Invalid {
+            what: "--jobs".into(),
+            value: args.jobs.to_string(),
+            accepted: crate::limits::range(MAX_JOBS),
+        });
+    }
+    let worker = args
+        .worker
+        .as_deref()
+        .map(|w| parse_worker(w, "sweep"))
+        .transpose()?;
     let (graph, text) = load_sweep(config)?;
-    let out = out.unwrap_or_else(|| PathBuf::from("results").join(&graph.name));
-    let shard: Shard = match shard {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&graph.name));
+    let shard: Shard = match &args.shard {
         Some(s) => s.parse()?,
         None => Shard::default(),
     };
@@ -208,7 +222,11 @@ fn run_local(
         dry_run,
         progress: true,
         replace_stale,
+        worker,
     };
+    if args.jobs > 1 && !dry_run && worker.is_none() {
+        return run_workers(args, config, &graph, &text, &opts, threads);
+    }
     if dry_run {
         let lines = plan_status(&graph, opts.shard, &opts.out)?;
         println!(
@@ -253,4 +271,75 @@ fn run_local(
         accepted: "every job succeeding (fix the cause and rerun: finished jobs are skipped)"
             .into(),
     })
+}
+
+/// `--jobs N`: checks the shard as a real run would (stale directories, observation fields),
+/// records the shard as started, runs N `sweep --worker i/N` children of this executable,
+/// and records the shard's end.
+fn run_workers(
+    args: &SweepArgs,
+    config: &Path,
+    graph: &JobGraph,
+    text: &str,
+    opts: &RunOptions,
+    threads: usize,
+) -> Result<(), HarnessError> {
+    // A dry run of the whole shard: the checks of a real run, before any child starts.
+    run_sweep(
+        graph,
+        text,
+        &RunOptions {
+            dry_run: true,
+            ..opts.clone()
+        },
+    )?;
+    let exe = std::env::current_exe().map_err(crate::error::io_err(Path::new("segbench")))?;
+    let jobs = opts.shard.select(graph);
+    let keys: Vec<&str> = jobs.trains.iter().map(|t| t.key.as_str()).collect();
+    let parts = partition(graph, &keys, args.jobs);
+    let n = parts.len();
+    std::fs::create_dir_all(&opts.out).map_err(crate::error::io_err(&opts.out))?;
+    let record = shard_state::write_started(&opts.out, opts.shard)?;
+    let t0 = std::time::Instant::now();
+    let failed = run_children(&exe, &parts, |i| {
+        let mut cmd = std::process::Command::new(&exe);
+        cmd.arg("--threads")
+            .arg(threads.max(1).to_string())
+            .arg("sweep")
+            .arg(config)
+            .arg("--out")
+            .arg(&opts.out)
+            .arg("--shard")
+            .arg(opts.shard.to_string())
+            .arg("--worker")
+            .arg(format!("{i}/{n}"));
+        if opts.replace_stale {
+            cmd.arg("--replace-stale");
+        }
+        cmd
+    })?;
+    shard_state::write_ended(&opts.out, opts.shard, record, failed.len())?;
+    println!(
+        "sweep {} shard {}: {} worker(s) in {:.1}s{}",
+        graph.name,
+        opts.shard,
+        parts.iter().filter(|p| !p.is_empty()).count(),
+        t0.elapsed().as_secs_f64(),
+        if failed.is_empty() {
+            String::new()
+        } else {
+            format!("; failed: {}", failed.join(", "))
+        }
+    );
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        Err(HarnessError::Invalid {
+            what: format!("sweep `{}`", graph.name),
+            value: format!("{} failed (their output is above)", failed.join(", ")),
+            accepted: "every worker succeeding (fix the cause and rerun: finished jobs are \
+                       skipped)"
+                .into(),
+        })
+    }
 }

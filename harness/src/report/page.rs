@@ -352,6 +352,12 @@ pub fn build_page(root: &Path) -> Result<Page, HarnessError> {
             format!("{} {}", std::env::consts::OS, std::env::consts::ARCH),
         ),
     ];
+    let mut machine = machine;
+    // Versions as pinned in the workspace's [workspace.dependencies] (what checkpoints
+    // record, plus the simulator and the dataset library).
+    machine.extend(segbench_policies::common::checkpoint::framework_versions());
+    machine.push(("rapier3d".into(), "0.36".into()));
+    machine.push(("hdf5 (hdf5-metno)".into(), "0.15".into()));
     Ok(Page {
         title,
         description,

@@ -21,6 +21,7 @@ pub mod slurm;
 pub mod status;
 pub mod time_left;
 pub mod variants;
+pub mod workers;
 
 pub use config::{SweepConfig, VariantSpec};
 pub use graph::{expand, load_sweep, CollectNode, EvalNode, JobGraph, TrainNode};

@@ -24,6 +24,7 @@ use super::status::{
     Status,
 };
 use super::time_left::{fmt_secs, train_units, TimeLeft, COLLECT, EVAL, TRAIN};
+use super::workers::partition;
 use crate::atomic::write_atomic;
 use crate::error::{io_err, HarnessError};
 use crate::progress;
@@ -43,6 +44,10 @@ pub struct RunOptions {
     /// Re-run evaluations whose directory holds results of another configuration
     /// (default: refuse, naming them).
     pub replace_stale: bool,
+    /// `(i, n)`: run only worker i's part of the shard's trainings (a `sweep --jobs n`
+    /// child, [`super::workers::partition`]); the parent records the shard's state, so a
+    /// worker writes no shard record.
+    pub worker: Option<(usize, usize)>,
 }
 
 impl RunOptions {
@@ -54,6 +59,7 @@ impl RunOptions {
             dry_run: false,
             progress: true,
             replace_stale: false,
+            worker: None,
         }
     }
 }
@@ -124,7 +130,20 @@ pub fn run_sweep(
 ) -> Result<RunSummary, HarnessError> {
     let t_start = Instant::now();
     let out = &opts.out;
-    let jobs = opts.shard.select(graph);
+    let mut jobs = opts.shard.select(graph);
+    if let Some((i, n)) = opts.worker {
+        let keys: Vec<&str> = jobs.trains.iter().map(|t| t.key.as_str()).collect();
+        let mine: HashSet<String> = partition(graph, &keys, n)
+            .into_iter()
+            .nth(i)
+            .unwrap_or_default()
+            .into_iter()
+            .collect();
+        jobs.trains.retain(|t| mine.contains(&t.key));
+        jobs.evals.retain(|e| mine.contains(&e.train_key));
+        let needed: HashSet<&str> = jobs.trains.iter().map(|t| t.collect_key.as_str()).collect();
+        jobs.collects.retain(|c| needed.contains(c.key.as_str()));
+    }
     let mut summary = RunSummary {
         shard: opts.shard.to_string(),
         ..Default::default()
@@ -194,7 +213,11 @@ pub fn run_sweep(
     write_plan(out, graph)?;
     write_atomic(&out.join(SWEEP_COPY), sweep_text.as_bytes())?;
     // What happened to this shard's process, for `segbench sweep --status`.
-    let record = shard_state::write_started(out, opts.shard)?;
+    let record = if opts.worker.is_none() {
+        Some(shard_state::write_started(out, opts.shard)?)
+    } else {
+        None
+    };
 
     // What is left to do. A collection runs only when a pending training needs it.
     let train_pending: Vec<bool> = train_st.iter().map(|s| *s != Status::Done).collect();
@@ -440,6 +463,8 @@ pub fn run_sweep(
         summary.failed.len(),
         summary.wall_s
     ));
-    shard_state::write_ended(out, opts.shard, record, summary.failed.len())?;
+    if let Some(record) = record {
+        shard_state::write_ended(out, opts.shard, record, summary.failed.len())?;
+    }
     Ok(summary)
 }

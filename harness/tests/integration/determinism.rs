@@ -1,7 +1,8 @@
 //! Determinism: the same sweep with the same seeds, run twice into separate directories (once
-//! in this process, once by the `segbench` binary in another), gives byte-identical tables,
-//! identical evaluation results apart from timings and paths, and bit-identical models. This
-//! is what lets `segbench regress` expect an unchanged build to reproduce its reference.
+//! in this process, once by the `segbench` binary as two `--jobs 2` worker processes), gives
+//! byte-identical tables, identical evaluation results apart from timings and paths, and
+//! bit-identical models. This is what lets `segbench regress` expect an unchanged build to
+//! reproduce its reference, and `sweep --jobs N` promise the results of `--jobs 1`.
 
 use std::path::Path;
 use std::process::Command;
@@ -64,13 +65,28 @@ fn two_runs_of_a_sweep_give_identical_tables_results_and_models() {
     .unwrap();
     assert!(s.failed.is_empty(), "{:?}", s.failed);
 
-    // Run 2: a separate `segbench sweep` process into another directory.
+    // Run 2: `segbench sweep --jobs 2` (two worker processes, one model each) into another
+    // directory.
     let b = dir.path().join("b");
     let run = Command::new(env!("CARGO_BIN_EXE_segbench"))
         .args(["sweep", cfg.to_str().unwrap(), "--out", b.to_str().unwrap()])
+        .args(["--jobs", "2"])
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", text(&run));
+    let out = text(&run);
+    assert!(run.status.success(), "{out}");
+    assert!(
+        out.contains("[worker 0]") && out.contains("[worker 1]") && out.contains("2 worker(s)"),
+        "{out}"
+    );
+    // The parent recorded the shard as done; the workers wrote no record of their own.
+    let shards: Vec<_> = std::fs::read_dir(b.join("shards"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(shards, vec!["0-of-1.json".to_string()]);
+    let rec = std::fs::read_to_string(b.join("shards/0-of-1.json")).unwrap();
+    assert!(rec.contains("\"done\""), "{rec}");
 
     // The tables, byte for byte.
     let (table, res) = segbench::cmd::table::write_tables(&a).unwrap();

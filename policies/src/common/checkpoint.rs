@@ -52,7 +52,8 @@ pub fn sidecar_path(weights: &Path) -> PathBuf {
     weights.with_extension("json")
 }
 
-fn framework_versions() -> BTreeMap<String, String> {
+/// The ML framework versions a checkpoint records (and the HTML report prints).
+pub fn framework_versions() -> BTreeMap<String, String> {
     BTreeMap::from([
         (
             "segbench-policies".to_string(),
