@@ -11,7 +11,7 @@ export CANDLE_NUM_THREADS ?= $(THREADS)
 export MIMALLOC_PURGE_DELAY ?= -1
 SEGBENCH := target/release/segbench
 
-.PHONY: setup setup-system build release demo test fmt-check clippy unit doc bench check-experts clean-results
+.PHONY: setup setup-system build release demo quick test fmt-check clippy unit doc bench check-experts clean-results
 
 # setup-system: what compiling needs (Debian packages); setup: also the Python venv the
 # tests embed and the headless Chromium the report test drives. Clippy and rustdoc need only
@@ -30,9 +30,18 @@ release:
 	bash scripts/setup_system.sh
 	$(CARGO) build --release -p segbench --bin segbench
 
-# Main job: build, collect demos, train and evaluate the quick sweep on the native suite,
-# print the success table.
+# Main job: build, then the paper's point: SegDiff with and without DTE on package and
+# banana (configs/sweeps/demo.toml, two worker processes), the success table, and one HTML
+# page with the tables, plots, traces of a success and a failure per cell and the training
+# curves. `make quick` runs the old smoke sweep (reach_target, push_button; SegDiff and DP).
+DEMO_JOBS ?= 2
 demo: release
+	$(SEGBENCH) sweep configs/sweeps/demo.toml --out results/demo --jobs $(DEMO_JOBS)
+	$(SEGBENCH) table results/demo
+	$(SEGBENCH) report results/demo
+	@echo "open results/demo/report.html in a browser (one self-contained file)"
+
+quick: release
 	$(SEGBENCH) sweep configs/sweeps/quick.toml --out results/quick
 	$(SEGBENCH) table results/quick
 	$(SEGBENCH) plot results/quick
