@@ -114,6 +114,12 @@ pub trait Policy: Send {
     /// Asks for [`Telemetry::plans`] and [`Telemetry::target`] from now on (rollout traces);
     /// policies without predicted trajectories ignore it. Never changes the actions.
     fn set_detailed_telemetry(&mut self, _on: bool) {}
+    /// What the policy resolved at load that a result should record (SegDiff: delta, the
+    /// statistic it came from, the IS / SS and sample count it was measured at); `Null`
+    /// when there is nothing. `segbench eval` writes it into eval_info.json.
+    fn info(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
 }
 
 #[cfg(test)]

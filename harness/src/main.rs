@@ -142,6 +142,11 @@ enum Cmd {
         /// Output eval_info.json (default: next to the checkpoint).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// The model's training demos (default: the file train_info.json beside the
+        /// checkpoint names): SegDiff measures delta at an IS / SS other than the training
+        /// one from them, once, and caches it beside the weights.
+        #[arg(long)]
+        demos: Option<PathBuf>,
     },
     /// Run a sweep (collect -> train -> eval jobs); resumable, `--shard i/n` splits it.
     Sweep(segbench::cmd::sweep::SweepArgs),
@@ -281,6 +286,7 @@ fn main() -> Result<()> {
             n_envs,
             trace,
             out,
+            demos,
         } => {
             let overrides = cmd::eval::EvalOverrides {
                 mode,
@@ -296,7 +302,7 @@ fn main() -> Result<()> {
                 trace,
                 ..Default::default()
             };
-            cmd::eval::run(checkpoint, task, overrides, rollout, out)?
+            cmd::eval::run(checkpoint, task, overrides, rollout, out, demos)?
         }
         Cmd::Sweep(args) => cmd::sweep::run(&args, threads)?,
         Cmd::Table { dir } => cmd::table::run(&dir)?,

@@ -347,6 +347,11 @@ pub struct EvalInfo {
     /// The sweep cell (only in a sweep's results).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sweep_job: Option<SweepJob>,
+    /// What the policy resolved at load (`Policy::info`; SegDiff: `delta`,
+    /// `delta_statistic`, and the reconstruction measurement it came from: IS / SS, sample
+    /// count, `source` checkpoint / cache / computed). Absent for policies with nothing.
+    #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
+    pub policy_info: serde_json::Value,
 }
 
 impl EvalInfo {

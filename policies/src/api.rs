@@ -87,8 +87,27 @@ pub struct TrainOutput {
 
 /// Trains and saves a checkpoint, reporting progress.
 pub type TrainFn = fn(&TrainRequest, &mut dyn FnMut(TrainProgress)) -> Result<TrainOutput>;
-/// Loads a checkpoint with inference overrides.
-pub type LoadFn = fn(&Path, &[(String, String)], &Device) -> Result<Box<dyn Policy>>;
+/// Loads a checkpoint with inference overrides (and, where the policy needs them for its
+/// inference settings, the training demonstrations).
+pub type LoadFn = fn(&Path, &[(String, String)], &Device, &LoadData) -> Result<Box<dyn Policy>>;
+
+/// What a loader may need besides the checkpoint: the model's training demonstrations, for
+/// statistics that depend on the inference settings (SegDiff's delta at an IS / SS other
+/// than the training one). The harness passes a closure that reads the dataset only when it
+/// is called and checks it is the one the model was trained on.
+#[derive(Default, Clone, Copy)]
+pub struct LoadData<'a> {
+    /// Reads the training episodes (`None`: not available; a policy that needs them errors).
+    pub demos: Option<&'a dyn Fn() -> Result<Vec<TrainEpisode>>>,
+}
+
+impl std::fmt::Debug for LoadData<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadData")
+            .field("demos", &self.demos.map(|_| "<reader>"))
+            .finish()
+    }
+}
 /// Resolves `(profile, toml, overrides, seed)` into the training config as JSON.
 pub type ResolveFn = fn(&str, Option<&str>, &[(String, String)], u64) -> Result<serde_json::Value>;
 
@@ -309,6 +328,18 @@ pub trait RegisteredModel: Sized {
     fn card(&self) -> ModelCard;
     /// The resolved config the model was trained with (it holds the stored inference).
     fn config(&self) -> &Self::Config;
+    /// Prepares what the inference settings need beyond the checkpoint, before
+    /// [`into_runtime`](Self::into_runtime) (SegDiff: the reconstruction statistics at the
+    /// inference IS / SS). `weights` is the checkpoint, beside which a policy may cache.
+    /// Default: nothing.
+    fn prepare_inference(
+        &mut self,
+        _inference: &InferenceOf<Self>,
+        _weights: &Path,
+        _data: &LoadData,
+    ) -> Result<()> {
+        Ok(())
+    }
     /// The runtime policy with the given inference settings.
     fn into_runtime(self, inference: InferenceOf<Self>) -> Result<Self::Runtime>;
 }
@@ -393,9 +424,11 @@ fn load_entry<M: RegisteredModel>(
     weights: &Path,
     overrides: &[(String, String)],
     device: &Device,
+    data: &LoadData,
 ) -> Result<Box<dyn Policy>> {
-    let model = M::load(weights, device)?;
+    let mut model = M::load(weights, device)?;
     let inf = with_overrides(model.config().inference(), overrides)?;
+    model.prepare_inference(&inf, weights, data)?;
     Ok(Box::new(model.into_runtime(inf)?))
 }
 

@@ -10,7 +10,7 @@ use candle_core::Device;
 
 use segbench_core::Policy;
 
-use crate::api::PolicyEntry;
+use crate::api::{LoadData, PolicyEntry};
 use crate::common::checkpoint::{read_checkpoint_meta, CheckpointSidecar};
 use crate::common::error::{EngineError, Result};
 
@@ -43,7 +43,7 @@ pub fn load_checkpoint_policy(
     device: &Device,
 ) -> Result<Box<dyn Policy>> {
     let name = checkpoint_policy_name(weights)?;
-    (lookup(&name)?.load)(weights, overrides, device)
+    (lookup(&name)?.load)(weights, overrides, device, &LoadData::default())
 }
 
 /// The `policy` field of a checkpoint's sidecar.

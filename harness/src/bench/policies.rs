@@ -683,7 +683,15 @@ pub fn bench_policies(
             ));
             let mut inference = Vec::new();
             for v in variants(policy, size)? {
-                let mut p = (entry.load)(&t.weights, &v.overrides, &Device::Cpu)
+                // The training demos, for statistics a variant's inference settings need
+                // (SegDiff's delta at another IS / SS).
+                let reader = || -> segbench_policies::common::error::Result<Vec<TrainEpisode>> {
+                    Ok(demos.clone())
+                };
+                let data = segbench_policies::api::LoadData {
+                    demos: Some(&reader),
+                };
+                let mut p = (entry.load)(&t.weights, &v.overrides, &Device::Cpu, &data)
                     .map_err(|e| policy_err(policy, e))?;
                 for &b in &cfg.batches {
                     let records = run_steps(p.as_mut(), &task, b, cfg)?;

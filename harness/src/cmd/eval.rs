@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use segbench_core::EpisodeRecord;
 use segbench_envs::registry as envs;
 
-use crate::checkpoint::{resolve_checkpoint, Checkpoint};
+use crate::checkpoint::{resolve_checkpoint, Checkpoint, TrainDemos};
 use crate::error::HarnessError;
 use crate::progress;
 use crate::results::{write_result, Aggregated, EvalInfo, EVAL_INFO};
@@ -32,6 +32,10 @@ pub struct EvalJob {
     pub rollout: RolloutConfig,
     /// Where to write eval_info.json (None = don't write).
     pub out: Option<PathBuf>,
+    /// The model's training demos, for what the inference settings need from them (SegDiff's
+    /// delta at another IS / SS). `None`: the ones `train_info.json` beside the checkpoint
+    /// names, if it exists.
+    pub demos: Option<TrainDemos>,
 }
 
 /// Runs an evaluation; `on_episode` sees each finished episode. Traces (`rollout.trace`)
@@ -66,7 +70,8 @@ pub fn eval_traced(
     let ckpt = Checkpoint::open(&job.checkpoint)?;
     let task = job.task.as_deref().unwrap_or(&ckpt.meta.task);
     let device = candle_core::Device::Cpu;
-    let mut policy = ckpt.load(&job.overrides, &device)?;
+    let demos = job.demos.clone().or_else(|| ckpt.training_demos());
+    let mut policy = ckpt.load(&job.overrides, &device, demos.as_ref())?;
     // One lookup for registered ids and `python:` plug-ins alike (issue 21: eval used to
     // accept registered ids only, so a plug-in sweep failed here after collect and train).
     let task_id = envs::canonical_id(task)?;
@@ -106,6 +111,7 @@ pub fn eval_traced(
         aggregated: Aggregated::of(&records, t0.elapsed().as_secs_f64()),
         per_episode: records,
         sweep_job: None,
+        policy_info: policy.info(),
     };
     if let Some(out) = &job.out {
         write_result(out, &info)?;
@@ -161,6 +167,7 @@ pub fn run(
     overrides: EvalOverrides,
     rollout: RolloutConfig,
     out: Option<PathBuf>,
+    demos: Option<PathBuf>,
 ) -> Result<(), HarnessError> {
     let out = out.unwrap_or_else(|| {
         resolve_checkpoint(&checkpoint)
@@ -169,12 +176,20 @@ pub fn run(
             .unwrap_or_else(|| PathBuf::from(EVAL_INFO))
     });
     let episodes = rollout.episodes;
+    let trained_demos = Checkpoint::open(&checkpoint)
+        .ok()
+        .and_then(|c| c.trained_demo_count());
     let job = EvalJob {
         checkpoint,
         task,
         overrides: overrides.pairs(),
         rollout,
         out: Some(out.clone()),
+        // The first num_demos of the file, as train_info.json says the model took.
+        demos: demos.map(|path| TrainDemos {
+            max_demos: trained_demos,
+            path,
+        }),
     };
     let bar = progress::bar(episodes as u64, "eval");
     let (mut ok, mut done) = (0usize, 0usize);

@@ -14,6 +14,7 @@ use super::keys::{canonical_json, short, DEMO_SEED_SCHEME};
 use super::shard::Shard;
 use super::status::{describe_eval, describe_train};
 use crate::atomic::write_atomic;
+use crate::checkpoint::TrainDemos;
 use crate::cmd::collect::collect;
 use crate::cmd::eval::{eval_traced, EvalJob};
 use crate::cmd::train::{train, TrainJob};
@@ -179,6 +180,11 @@ pub fn run_eval(
                 overrides: e.overrides.clone(),
                 rollout: e.rollout.clone(),
                 out: None,
+                // The dataset this model trained on, for SegDiff's delta at another IS / SS.
+                demos: graph.collect(&t.collect_key).map(|c| TrainDemos {
+                    path: c.dataset_path(out),
+                    max_demos: c.max_demos(),
+                }),
             };
             let desc = describe_eval(e);
             let (mut ok, mut n) = (0usize, 0usize);

@@ -48,6 +48,7 @@ fn eval_info(task: &str, successes: usize, episodes: usize, job: Option<SweepJob
         aggregated: Aggregated::of(&per_episode, 0.0),
         per_episode,
         sweep_job: job,
+        policy_info: serde_json::Value::Null,
     }
 }
 

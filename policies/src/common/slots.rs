@@ -101,9 +101,24 @@ impl<S> DerefMut for Slots<S> {
 /// and `|$p| $n_obs_steps` reads its observation history length from `$p: &$ty`. Every
 /// policy's `reset` / `reset_slot` / batch check / telemetry then goes through [`Slots`],
 /// and its errors are wrapped with the policy's name, the same way for all of them.
+///
+/// A fourth argument `info = |$q| expr` gives [`segbench_core::Policy::info`].
 macro_rules! slot_policy {
     ($ty:ty, $name:expr, |$p:ident| $n_obs_steps:expr) => {
+        slot_policy!(
+            $ty,
+            $name,
+            |$p| $n_obs_steps,
+            info = |_q| serde_json::Value::Null
+        );
+    };
+    ($ty:ty, $name:expr, |$p:ident| $n_obs_steps:expr, info = |$q:ident| $info:expr) => {
         impl segbench_core::Policy for $ty {
+            fn info(&self) -> serde_json::Value {
+                let $q = self;
+                $info
+            }
+
             fn name(&self) -> &str {
                 $name
             }

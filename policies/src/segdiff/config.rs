@@ -154,7 +154,8 @@ impl ReconStats {
 #[serde(default, deny_unknown_fields)]
 pub struct ReconConfig {
     /// Measure at most this many training samples (evenly strided, deterministic); 0 = all.
-    /// Default 2048.
+    /// Default 0: the paper's max is over the training set. The quick profile caps it at
+    /// 512 (README "Deviations from the paper").
     pub max_samples: usize,
     /// Samples per batched inversion + sampling pass. Default 256.
     pub batch_size: usize,
@@ -163,7 +164,7 @@ pub struct ReconConfig {
 impl Default for ReconConfig {
     fn default() -> Self {
         ReconConfig {
-            max_samples: 2048,
+            max_samples: 0,
             batch_size: 256,
         }
     }

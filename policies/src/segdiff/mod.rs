@@ -7,6 +7,7 @@ pub mod config;
 pub mod dte;
 pub mod model;
 pub mod policy;
+pub mod recon;
 pub mod samples;
 
 pub use config::{DeltaSpec, ReconConfig, ReconStats, SegDiffConfig, SegDiffInference};

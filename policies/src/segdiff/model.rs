@@ -12,7 +12,9 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::ObsLayout;
 
-use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
+use std::path::Path;
+
+use crate::api::{LoadData, ModelCard, RegisteredModel, TrainData, Trained};
 use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::params::ParamStore;
@@ -20,6 +22,7 @@ use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
 use crate::samples::SampleSet;
 use crate::segdiff::config::{ReconStats, SegDiffConfig, SegDiffInference};
 use crate::segdiff::policy::SegDiffPolicy;
+use crate::segdiff::recon::{InferenceRecon, ReconSource};
 use crate::segdiff::samples::build_segdiff_samples;
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
@@ -56,6 +59,22 @@ pub struct SegDiffModel {
     pub meta: SegDiffMeta,
     /// The diffusion model.
     pub model: CondModel,
+    /// The reconstruction statistics at the inference IS / SS, once
+    /// [`RegisteredModel::prepare_inference`] resolved them ([`crate::segdiff::recon`]);
+    /// `None`: the checkpoint's (training IS / SS).
+    pub inference_recon: Option<InferenceRecon>,
+}
+
+impl SegDiffModel {
+    /// The statistics delta is resolved from, and their origin.
+    pub fn recon_in_use(&self) -> InferenceRecon {
+        self.inference_recon
+            .clone()
+            .unwrap_or_else(|| InferenceRecon {
+                stats: self.meta.recon.clone(),
+                source: ReconSource::Checkpoint,
+            })
+    }
 }
 
 /// Per-sample reconstruction RMSE values, kept for `--dump-recon`.
@@ -123,7 +142,14 @@ pub fn train_segdiff(
         train_samples: samples.n,
         final_loss: last_loss,
     };
-    Ok((SegDiffModel { meta, model }, values))
+    Ok((
+        SegDiffModel {
+            meta,
+            model,
+            inference_recon: None,
+        },
+        values,
+    ))
 }
 
 /// DDIM invert-then-sample RMSE of (an evenly strided subset of) the training samples.
@@ -169,8 +195,6 @@ pub fn reconstruction_rmse(
     Ok(out)
 }
 
-impl SegDiffModel {}
-
 impl RegisteredModel for SegDiffModel {
     const NAME: &'static str = POLICY_NAME;
     type Meta = SegDiffMeta;
@@ -192,7 +216,11 @@ impl RegisteredModel for SegDiffModel {
     fn from_meta(meta: SegDiffMeta, device: &Device) -> Result<Self> {
         meta.config.validate()?;
         let model = CondModel::build(meta.model.clone(), device)?;
-        Ok(SegDiffModel { meta, model })
+        Ok(SegDiffModel {
+            meta,
+            model,
+            inference_recon: None,
+        })
     }
 
     fn checkpoint_parts(&self) -> (&SegDiffMeta, &ParamStore) {
@@ -214,6 +242,18 @@ impl RegisteredModel for SegDiffModel {
 
     fn config(&self) -> &SegDiffConfig {
         &self.meta.config
+    }
+
+    fn prepare_inference(
+        &mut self,
+        inference: &SegDiffInference,
+        weights: &Path,
+        data: &LoadData,
+    ) -> Result<()> {
+        self.inference_recon = Some(crate::segdiff::recon::resolve(
+            self, inference, weights, data,
+        )?);
+        Ok(())
     }
 
     fn into_runtime(self, inference: SegDiffInference) -> Result<SegDiffPolicy> {

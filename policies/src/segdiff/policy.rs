@@ -36,6 +36,7 @@ use crate::common::slots::{slot_policy, SlotState, Slots};
 use crate::segdiff::config::SegDiffInference;
 use crate::segdiff::dte::{combine, Branch};
 use crate::segdiff::model::{SegDiffModel, POLICY_NAME};
+use crate::segdiff::recon::InferenceRecon;
 
 #[derive(Debug)]
 struct Slot {
@@ -96,6 +97,8 @@ pub struct SegDiffPolicy {
     slots: Slots<Slot>,
     eef_pos: std::ops::Range<usize>,
     gripper: Option<usize>,
+    /// The statistics delta was resolved from (recorded by [`segbench_core::Policy::info`]).
+    recon: InferenceRecon,
 }
 
 impl SegDiffPolicy {
@@ -129,7 +132,8 @@ impl SegDiffPolicy {
             })?;
         let eef_pos = f.start..f.start + f.len;
         let gripper = layout.field("gripper").ok().map(|g| g.start);
-        let delta = inference.delta.resolve(&model.meta.recon);
+        let recon = model.recon_in_use();
+        let delta = inference.delta.resolve(&recon.stats);
         Ok(SegDiffPolicy {
             model,
             inference,
@@ -137,12 +141,33 @@ impl SegDiffPolicy {
             slots: Slots::default(),
             eef_pos,
             gripper,
+            recon,
         })
     }
 
     /// The resolved threshold delta.
     pub fn delta(&self) -> f32 {
         self.delta
+    }
+
+    /// What eval_info.json records about the threshold: delta, the statistic it is, and
+    /// the measurement it came from (IS / SS, sample count, where it was read or measured).
+    pub fn delta_info(&self) -> serde_json::Value {
+        serde_json::json!({
+            "delta": self.delta,
+            "delta_statistic": self.inference.delta.to_string(),
+            "recon": {
+                "inversion_steps": self.recon.stats.inversion_steps,
+                "sampling_steps": self.recon.stats.sampling_steps,
+                "samples": self.recon.stats.n,
+                "max": self.recon.stats.max,
+                "p99": self.recon.stats.p99,
+                "p95": self.recon.stats.p95,
+                "source": self.recon.source,
+            },
+            "inversion_steps": self.inference.inversion_steps,
+            "sampling_steps": self.inference.sampling_steps,
+        })
     }
 
     /// The inference settings in use.
@@ -420,11 +445,12 @@ impl SegDiffPolicy {
     }
 }
 
-slot_policy!(SegDiffPolicy, POLICY_NAME, |p| p
-    .model
-    .meta
-    .config
-    .n_obs_steps);
+slot_policy!(
+    SegDiffPolicy,
+    POLICY_NAME,
+    |p| p.model.meta.config.n_obs_steps,
+    info = |p| p.delta_info()
+);
 
 /// Branch names in table order (for counters).
 pub fn branch_names() -> Vec<&'static str> {

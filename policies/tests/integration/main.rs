@@ -6,3 +6,4 @@ mod diffusion_ddim;
 mod diffusion_nets;
 mod diffusion_train;
 mod policy_conformance;
+mod segdiff_recon;

@@ -262,7 +262,7 @@ fn a_checkpoint_does_not_load_as_another_policy() {
     let t = trained();
     for (name, w) in &t.weights {
         for other in POLICIES.iter().filter(|p| p.name != *name) {
-            let err = match (other.load)(w, &[], &Device::Cpu) {
+            let err = match (other.load)(w, &[], &Device::Cpu, &Default::default()) {
                 Ok(_) => panic!("`{name}` checkpoint loaded as `{}`", other.name),
                 Err(e) => e.to_string(),
             };

@@ -56,6 +56,7 @@ fn success(model: &Path, json: &Path) -> f64 {
             ..Default::default()
         },
         out: Some(json.to_path_buf()),
+        demos: None,
     };
     let info = eval(&job, &mut |_| {}).unwrap();
     assert_eq!(info.aggregated.n_episodes, 20, "{info:?}");

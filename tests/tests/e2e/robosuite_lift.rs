@@ -73,6 +73,7 @@ fn segdiff_lifts_the_cube_in_robosuite() {
             ..Default::default()
         },
         out: Some(dir.path().join("eval_info.json")),
+        demos: None,
     };
     let info = eval(&job, &mut |_| {}).unwrap();
     assert_eq!(info.task, "robosuite_lift-v0");

@@ -43,6 +43,7 @@ fn quick_segdiff_lifts_the_cube() {
             ..Default::default()
         },
         out: Some(dir.path().join("eval_info.json")),
+        demos: None,
     };
     let info = eval(&job, &mut |_| {}).unwrap();
     let rate = info.aggregated.success_rate;

@@ -55,6 +55,7 @@ fn quick_segdiff_solves_reach_target() {
             ..Default::default()
         },
         out: Some(dir.path().join("eval_info.json")),
+        demos: None,
     };
     let info = eval(&job, &mut |_| {}).unwrap();
     let rate = info.aggregated.success_rate;
