@@ -154,6 +154,10 @@ enum Cmd {
     Table {
         /// Sweep output directory (results/<sweep>).
         dir: PathBuf,
+        /// Also print (and write timing.md) success beside the per-control-step time split
+        /// (interpolation / inversion / sampling / total), the paper's IS / SS table shape.
+        #[arg(long)]
+        timing: bool,
     },
     /// PNG plots of a sweep into DIR/plots (ablation curves, recon histograms, learning curves).
     Plot {
@@ -305,7 +309,7 @@ fn main() -> Result<()> {
             cmd::eval::run(checkpoint, task, overrides, rollout, out, demos)?
         }
         Cmd::Sweep(args) => cmd::sweep::run(&args, threads)?,
-        Cmd::Table { dir } => cmd::table::run(&dir)?,
+        Cmd::Table { dir, timing } => cmd::table::run(&dir, timing)?,
         Cmd::Plot {
             dir,
             extra_x,

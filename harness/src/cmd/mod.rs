@@ -17,4 +17,5 @@ pub mod report;
 pub mod sweep;
 pub mod table;
 pub mod tasks;
+pub mod timing_table;
 pub mod train;

@@ -441,13 +441,22 @@ pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> 
     Ok((table, res))
 }
 
-/// `segbench table DIR`: prints the Markdown table and writes the table files.
-pub fn run(dir: &Path) -> Result<(), HarnessError> {
+/// `segbench table DIR [--timing]`: prints the Markdown table and writes the table files
+/// (with `--timing`, also the success / time table, [`super::timing_table`]).
+pub fn run(dir: &Path, timing: bool) -> Result<(), HarnessError> {
     let (table, res) = write_tables(dir)?;
     for s in &res.skipped {
         eprintln!("skipped {s}");
     }
     print!("{}", table.markdown());
+    if timing {
+        println!();
+        print!("{}", super::timing_table::write_timing(dir, &table, &res)?);
+        println!(
+            "wrote {}",
+            dir.join(super::timing_table::TIMING_FILE).display()
+        );
+    }
     println!(
         "wrote {}",
         TABLE_FILES

@@ -145,6 +145,24 @@ fn report_loads_in_chromium_with_every_image_and_row() {
     run(&out, &sweep(2));
     let o = segbench(&["report", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
+    // The success / time table: one row per variant, SegDiff with its inversion time, DP
+    // (which inverts nothing) with a `-` there.
+    let o = segbench(&["table", out.to_str().unwrap(), "--timing"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let timing = std::fs::read_to_string(out.join("timing.md")).unwrap();
+    let rows: Vec<&str> = timing
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| Method"))
+        .collect();
+    assert_eq!(rows.len(), 3, "{timing}");
+    assert!(
+        timing.contains("inversion (ms)") && timing.contains("total (ms)"),
+        "{timing}"
+    );
+    let dp = rows.iter().find(|r| r.starts_with("| DP |")).unwrap();
+    let segdiff = rows.iter().find(|r| r.starts_with("| SegDiff |")).unwrap();
+    assert!(dp.contains("| - |"), "{dp}");
+    assert!(!segdiff.contains("| - |"), "{segdiff}");
     let report = out.join("report.html");
     let html = std::fs::read_to_string(&report).unwrap();
     // Self-contained: every image inlined, nothing fetched.
