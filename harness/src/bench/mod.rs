@@ -3,10 +3,12 @@
 //! [`envs`] times `Env::step` of every task (native, and robosuite through pyo3 when built
 //! with the `python` feature); [`policies`] times training and per-control-step inference
 //! of SegDiff, DP and ACT at the registry's network sizes on real observations;
-//! [`reference`](mod@reference) hands the same networks to the PyTorch script and computes
+//! [`batched_eval`] compares an evaluation with environments in lockstep against one at a
+//! time; [`reference`](mod@reference) hands the same networks to the PyTorch script and computes
 //! segbench / PyTorch ratios; [`report`] writes the Markdown and JSON report with the
 //! machine it ran on. The subcommand is [`crate::cmd::bench`].
 
+pub mod batched_eval;
 pub mod envs;
 pub mod policies;
 pub mod reference;

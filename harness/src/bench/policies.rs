@@ -28,6 +28,8 @@ use segbench_policies::cond_model::TrainProgress;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
 
+use super::batched_eval::{bench_batched_eval, BatchedEvalBench};
+
 use crate::cmd::tasks::run_expert_with;
 use crate::error::policy_err;
 use crate::error::HarnessError;
@@ -70,6 +72,14 @@ pub struct PolicyBenchConfig {
     pub train_steps: u64,
     /// Compute threads (the process's `--threads`; the PyTorch reference uses the same).
     pub threads: usize,
+    /// Episodes of the batched-evaluation measurement ([`super::batched_eval`]), each way;
+    /// 0 skips it.
+    #[serde(default)]
+    pub eval_episodes: usize,
+    /// Sizes the batched-evaluation measurement runs at (one environment at a time at the
+    /// paper size costs minutes per episode).
+    #[serde(default)]
+    pub eval_sizes: Vec<String>,
 }
 
 impl Default for PolicyBenchConfig {
@@ -90,6 +100,8 @@ impl Default for PolicyBenchConfig {
             train_warmup: 1,
             train_steps: 3,
             threads: 1,
+            eval_episodes: 25,
+            eval_sizes: vec!["quick".into()],
         }
     }
 }
@@ -156,6 +168,18 @@ impl PolicyBenchConfig {
         }
         if self.threads == 0 {
             return Err(invalid("bench threads", 0, "1 or more"));
+        }
+        if self.eval_episodes > crate::limits::MAX_EPISODES {
+            return Err(invalid(
+                "bench eval_episodes",
+                self.eval_episodes,
+                format!("0 ..= {}", crate::limits::MAX_EPISODES),
+            ));
+        }
+        for s in &self.eval_sizes {
+            if !SIZES.contains(&s.as_str()) {
+                return Err(invalid("bench eval size", s, SIZES.join(", ")));
+            }
         }
         Ok(())
     }
@@ -314,6 +338,10 @@ pub struct CaseBench {
     /// What the PyTorch reference needs to rebuild the same network and loops; `None`
     /// when the policy has no reference.
     pub torch_spec: Option<serde_json::Value>,
+    /// Episodes/s with `max(batches)` environments in lockstep against one at a time
+    /// (sizes in `eval_sizes` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub batched_eval: Option<BatchedEvalBench>,
 }
 
 /// All policy measurements of one run.
@@ -765,6 +793,22 @@ pub fn bench_policies(
                 o.insert("train_batch".into(), t.train.batch.into());
                 o.insert("workloads".into(), workloads.into());
             }
+            let batched_eval = if cfg.eval_episodes > 0 && cfg.eval_sizes.contains(size) {
+                let n = cfg.batches.iter().copied().max().unwrap_or(1);
+                let b = bench_batched_eval(entry, &t.weights, &task, cfg.eval_episodes, n)?;
+                log(&format!(
+                    "{id} eval: {} episodes, {:.2} episodes/s at {n} envs, {:.2} one at a time \
+                     ({:.1}x){}",
+                    b.episodes,
+                    b.batched_episodes_per_s,
+                    b.single_episodes_per_s,
+                    b.speedup,
+                    if b.identical { "" } else { ", episodes DIFFER" }
+                ));
+                Some(b)
+            } else {
+                None
+            };
             let case = CaseBench {
                 id,
                 policy: policy.clone(),
@@ -773,6 +817,7 @@ pub fn bench_policies(
                 train: t.train,
                 inference,
                 torch_spec: spec,
+                batched_eval,
             };
             on_case(&case)?;
             cases.push(case);

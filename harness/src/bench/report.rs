@@ -342,6 +342,41 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
             );
         }
     }
+    let evals: Vec<_> = p
+        .cases
+        .iter()
+        .filter_map(|k| k.batched_eval.as_ref().map(|b| (k, b)))
+        .collect();
+    if !evals.is_empty() {
+        let _ = writeln!(s, "\n### Batched evaluation\n");
+        let _ = writeln!(
+            s,
+            "The same model and held-out episodes through the rollout engine with the largest \
+             batch of environments in lockstep (one batched policy call per control step) and \
+             with one environment at a time (target: >= 5x at quick size); `same` says every \
+             episode's outcome and length matched.\n"
+        );
+        let _ = writeln!(
+            s,
+            "| policy | size | episodes | mean steps | envs | episodes/s batched | episodes/s one at a time | speedup | same |"
+        );
+        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---|");
+        for (k, b) in evals {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {:.0} | {} | {:.2} | {:.2} | {:.1}x | {} |",
+                k.policy,
+                k.size,
+                b.episodes,
+                b.mean_steps,
+                b.n_envs,
+                b.batched_episodes_per_s,
+                b.single_episodes_per_s,
+                b.speedup,
+                if b.identical { "yes" } else { "NO" }
+            );
+        }
+    }
     let not_inverted: Vec<String> = p
         .cases
         .iter()

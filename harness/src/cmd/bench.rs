@@ -66,6 +66,13 @@ pub struct BenchArgs {
     /// Training steps timed (warm-up + timed <= 50).
     #[arg(long, default_value_t = 3)]
     pub train_steps: u64,
+    /// Episodes of the batched-evaluation row (lockstep vs one environment at a time),
+    /// each way; 0 skips it.
+    #[arg(long, default_value_t = 25)]
+    pub eval_episodes: usize,
+    /// Sizes the batched-evaluation row runs at, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "quick")]
+    pub eval_sizes: Vec<String>,
     /// PyTorch reference: `auto` (run it when the venv has torch, else say how to install
     /// it), `off`, or `require`.
     #[arg(long, default_value = "auto")]
@@ -97,6 +104,8 @@ impl BenchArgs {
             train_warmup: self.train_warmup,
             train_steps: self.train_steps,
             threads,
+            eval_episodes: self.eval_episodes,
+            eval_sizes: self.eval_sizes.clone(),
         }
     }
 }

@@ -20,6 +20,7 @@ fn tiny() -> PolicyBenchConfig {
         budget_s: 0.0,
         train_warmup: 1,
         train_steps: 2,
+        eval_episodes: 2,
         ..PolicyBenchConfig::default()
     }
 }
@@ -78,6 +79,18 @@ fn every_policy_variant_and_batch_has_a_row() {
             assert!(case.train.batch <= case.train.train_samples, "{}", case.id);
         }
         assert!(case.train.samples_per_s > 0.0);
+        // The batched-evaluation row: both ways ran, and every episode matched.
+        let e = case
+            .batched_eval
+            .as_ref()
+            .expect("quick size has the eval row");
+        assert_eq!((e.episodes, e.n_envs), (2, 2), "{}", case.id);
+        assert!(
+            e.identical,
+            "{}: lockstep and one-at-a-time episodes differ",
+            case.id
+        );
+        assert!(e.batched_s > 0.0 && e.single_s > 0.0 && e.mean_steps >= 1.0);
         for r in &case.inference {
             let p = r
                 .prediction
