@@ -30,7 +30,9 @@ pub struct Page {
     pub generated: String,
     /// Where and with what it was generated.
     pub machine: Vec<(String, String)>,
-    /// plan.json, pretty-printed (the sweep's resolved config).
+    /// The sweep file as run (`sweep.toml`, the copy every run writes), if present.
+    pub sweep_toml: String,
+    /// plan.json, pretty-printed (the sweep's expanded, resolved jobs).
     pub plan_json: String,
     /// The paper-shaped success table.
     pub table: HtmlTable,
@@ -358,9 +360,12 @@ pub fn build_page(root: &Path) -> Result<Page, HarnessError> {
     machine.extend(segbench_policies::common::checkpoint::framework_versions());
     machine.push(("rapier3d".into(), "0.36".into()));
     machine.push(("hdf5 (hdf5-metno)".into(), "0.15".into()));
+    let sweep_toml =
+        std::fs::read_to_string(root.join(crate::results::SWEEP_COPY)).unwrap_or_default();
     Ok(Page {
         title,
         description,
+        sweep_toml,
         results_dir: root.display().to_string(),
         generated: crate::regress::reference::utc_now(),
         machine,
