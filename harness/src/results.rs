@@ -165,6 +165,19 @@ pub struct TrainInfo {
     pub train_s: f64,
     /// Weights file written.
     pub weights: String,
+    /// The learning curve: the mean loss of every reporting window (1/50 of the run), as
+    /// the trainer reported it. Empty in files written before it existed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub loss_curve: Vec<LossPoint>,
+}
+
+/// One point of a learning curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossPoint {
+    /// Optimisation steps done.
+    pub step: u64,
+    /// Mean training loss over the window ending at `step`.
+    pub loss: f32,
 }
 
 /// `job.json`: a sweep training job's finished marker.
@@ -334,6 +347,11 @@ pub struct EvalInfo {
     /// The sweep cell (only in a sweep's results).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sweep_job: Option<SweepJob>,
+    /// What the policy resolved at load (`Policy::info`; SegDiff: `delta`,
+    /// `delta_statistic`, and the reconstruction measurement it came from: IS / SS, sample
+    /// count, `source` checkpoint / cache / computed). Absent for policies with nothing.
+    #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
+    pub policy_info: serde_json::Value,
 }
 
 impl EvalInfo {

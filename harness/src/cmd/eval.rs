@@ -5,16 +5,19 @@
 //! a fraction), with the inference overrides and the checkpoint they applied to. [`eval`] is
 //! the library call (sweeps run it); [`run`] is the subcommand around it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use segbench_core::EpisodeRecord;
 use segbench_envs::registry as envs;
 
-use crate::checkpoint::{resolve_checkpoint, Checkpoint};
+use crate::checkpoint::{resolve_checkpoint, Checkpoint, TrainDemos};
 use crate::error::HarnessError;
 use crate::progress;
 use crate::results::{write_result, Aggregated, EvalInfo, EVAL_INFO};
-use crate::rollout::{evaluate, RolloutConfig};
+use crate::rollout::{evaluate_traced, RolloutConfig};
+use crate::trace::{
+    trace_path, write_trace, EpisodeTrace, TracedEpisode, TRACE_SCHEMA, TRACE_VERSION,
+};
 
 /// What to evaluate.
 #[derive(Debug, Clone)]
@@ -29,24 +32,76 @@ pub struct EvalJob {
     pub rollout: RolloutConfig,
     /// Where to write eval_info.json (None = don't write).
     pub out: Option<PathBuf>,
+    /// The model's training demos, for what the inference settings need from them (SegDiff's
+    /// delta at another IS / SS). `None`: the ones `train_info.json` beside the checkpoint
+    /// names, if it exists.
+    pub demos: Option<TrainDemos>,
 }
 
-/// Runs an evaluation; `on_episode` sees each finished episode.
+/// Runs an evaluation; `on_episode` sees each finished episode. Traces (`rollout.trace`)
+/// go to `traces/` beside `job.out`.
 pub fn eval(
     job: &EvalJob,
     on_episode: &mut dyn FnMut(&EpisodeRecord),
 ) -> Result<EvalInfo, HarnessError> {
+    let trace_dir = job
+        .out
+        .as_ref()
+        .map(|o| o.parent().unwrap_or(Path::new(".")).to_path_buf());
+    eval_traced(job, trace_dir.as_deref(), on_episode)
+}
+
+/// [`eval`] with traces written under `trace_dir` (`<trace_dir>/traces/episode_NNNN.json.gz`)
+/// whatever `job.out` is: sweeps write eval_info.json themselves.
+pub fn eval_traced(
+    job: &EvalJob,
+    trace_dir: Option<&Path>,
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+) -> Result<EvalInfo, HarnessError> {
+    // Without a directory there is nowhere to put the traces: refuse before any compute.
+    if job.rollout.trace > 0 && trace_dir.is_none() {
+        return Err(HarnessError::Invalid {
+            what: "trace".into(),
+            value: job.rollout.trace.to_string(),
+            accepted: "0 when the evaluation writes no eval_info.json".into(),
+        });
+    }
+    let trace_dir = trace_dir.filter(|_| job.rollout.trace > 0);
     let ckpt = Checkpoint::open(&job.checkpoint)?;
     let task = job.task.as_deref().unwrap_or(&ckpt.meta.task);
     let device = candle_core::Device::Cpu;
-    let mut policy = ckpt.load(&job.overrides, &device)?;
+    let demos = job.demos.clone().or_else(|| ckpt.training_demos());
+    let mut policy = ckpt.load(&job.overrides, &device, demos.as_ref())?;
     // One lookup for registered ids and `python:` plug-ins alike (issue 21: eval used to
     // accept registered ids only, so a plug-in sweep failed here after collect and train).
     let task_id = envs::canonical_id(task)?;
     let make =
         || -> Result<Box<dyn segbench_core::Env>, HarnessError> { Ok(envs::make(&task_id)?) };
+    let layout = ckpt.meta.obs_layout.clone();
     let t0 = std::time::Instant::now();
-    let records = evaluate(&make, policy.as_mut(), &job.rollout, on_episode)?;
+    let records = evaluate_traced(
+        &make,
+        policy.as_mut(),
+        &job.rollout,
+        on_episode,
+        &mut |ep: TracedEpisode| {
+            let Some(dir) = trace_dir else { return Ok(()) };
+            let trace = EpisodeTrace {
+                schema: TRACE_SCHEMA.into(),
+                version: TRACE_VERSION,
+                task: task_id.clone(),
+                policy: ckpt.meta.policy.clone(),
+                checkpoint: ckpt.weights.display().to_string(),
+                overrides: job.overrides.iter().cloned().collect(),
+                layout: layout.clone(),
+                episode: ep.episode,
+                seed: ep.seed,
+                success: ep.success,
+                steps: ep.steps,
+            };
+            write_trace(&trace_path(dir, ep.episode), &trace)
+        },
+    )?;
     let info = EvalInfo {
         task: task_id.clone(),
         policy: policy.name().to_string(),
@@ -56,6 +111,7 @@ pub fn eval(
         aggregated: Aggregated::of(&records, t0.elapsed().as_secs_f64()),
         per_episode: records,
         sweep_job: None,
+        policy_info: policy.info(),
     };
     if let Some(out) = &job.out {
         write_result(out, &info)?;
@@ -111,6 +167,7 @@ pub fn run(
     overrides: EvalOverrides,
     rollout: RolloutConfig,
     out: Option<PathBuf>,
+    demos: Option<PathBuf>,
 ) -> Result<(), HarnessError> {
     let out = out.unwrap_or_else(|| {
         resolve_checkpoint(&checkpoint)
@@ -119,12 +176,20 @@ pub fn run(
             .unwrap_or_else(|| PathBuf::from(EVAL_INFO))
     });
     let episodes = rollout.episodes;
+    let trained_demos = Checkpoint::open(&checkpoint)
+        .ok()
+        .and_then(|c| c.trained_demo_count());
     let job = EvalJob {
         checkpoint,
         task,
         overrides: overrides.pairs(),
         rollout,
         out: Some(out.clone()),
+        // The first num_demos of the file, as train_info.json says the model took.
+        demos: demos.map(|path| TrainDemos {
+            max_demos: trained_demos,
+            path,
+        }),
     };
     let bar = progress::bar(episodes as u64, "eval");
     let (mut ok, mut done) = (0usize, 0usize);

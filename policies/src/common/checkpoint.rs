@@ -52,7 +52,8 @@ pub fn sidecar_path(weights: &Path) -> PathBuf {
     weights.with_extension("json")
 }
 
-fn framework_versions() -> BTreeMap<String, String> {
+/// The ML framework versions a checkpoint records (and the HTML report prints).
+pub fn framework_versions() -> BTreeMap<String, String> {
     BTreeMap::from([
         (
             "segbench-policies".to_string(),
@@ -72,7 +73,7 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> EngineError + '_ {
 }
 
 /// Writes `bytes` to `path` atomically: temporary file in the same directory, fsync, rename.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),

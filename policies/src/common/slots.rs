@@ -18,12 +18,26 @@ pub trait SlotState {
 }
 
 /// One [`SlotState`] per environment of the batch (empty until reset); derefs to the slice.
+/// `detail` is the policy's [`segbench_core::Policy::set_detailed_telemetry`] switch: kept
+/// here so that every policy built on slots has it without a field of its own.
 #[derive(Debug)]
-pub struct Slots<S>(Vec<S>);
+pub struct Slots<S>(Vec<S>, bool);
 
 impl<S> Default for Slots<S> {
     fn default() -> Self {
-        Slots(Vec::new())
+        Slots(Vec::new(), false)
+    }
+}
+
+impl<S> Slots<S> {
+    /// Whether the policy should fill telemetry's trajectories and target.
+    pub fn detail(&self) -> bool {
+        self.1
+    }
+
+    /// Sets [`detail`](Self::detail).
+    pub fn set_detail(&mut self, on: bool) {
+        self.1 = on;
     }
 }
 
@@ -87,9 +101,24 @@ impl<S> DerefMut for Slots<S> {
 /// and `|$p| $n_obs_steps` reads its observation history length from `$p: &$ty`. Every
 /// policy's `reset` / `reset_slot` / batch check / telemetry then goes through [`Slots`],
 /// and its errors are wrapped with the policy's name, the same way for all of them.
+///
+/// A fourth argument `info = |$q| expr` gives [`segbench_core::Policy::info`].
 macro_rules! slot_policy {
     ($ty:ty, $name:expr, |$p:ident| $n_obs_steps:expr) => {
+        slot_policy!(
+            $ty,
+            $name,
+            |$p| $n_obs_steps,
+            info = |_q| serde_json::Value::Null
+        );
+    };
+    ($ty:ty, $name:expr, |$p:ident| $n_obs_steps:expr, info = |$q:ident| $info:expr) => {
         impl segbench_core::Policy for $ty {
+            fn info(&self) -> serde_json::Value {
+                let $q = self;
+                $info
+            }
+
             fn name(&self) -> &str {
                 $name
             }
@@ -126,6 +155,10 @@ macro_rules! slot_policy {
 
             fn telemetry(&self) -> Vec<segbench_core::Telemetry> {
                 self.slots.telemetry()
+            }
+
+            fn set_detailed_telemetry(&mut self, on: bool) {
+                self.slots.set_detail(on);
             }
         }
     };

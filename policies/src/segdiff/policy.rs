@@ -27,7 +27,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use segbench_core::traj::resample_actions;
-use segbench_core::{Action, ObsHistory, Telemetry};
+use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
 use crate::codec::{decode_all, encode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
@@ -36,6 +36,7 @@ use crate::common::slots::{slot_policy, SlotState, Slots};
 use crate::segdiff::config::SegDiffInference;
 use crate::segdiff::dte::{combine, Branch};
 use crate::segdiff::model::{SegDiffModel, POLICY_NAME};
+use crate::segdiff::recon::InferenceRecon;
 
 #[derive(Debug)]
 struct Slot {
@@ -96,6 +97,8 @@ pub struct SegDiffPolicy {
     slots: Slots<Slot>,
     eef_pos: std::ops::Range<usize>,
     gripper: Option<usize>,
+    /// The statistics delta was resolved from (recorded by [`segbench_core::Policy::info`]).
+    recon: InferenceRecon,
 }
 
 impl SegDiffPolicy {
@@ -129,7 +132,8 @@ impl SegDiffPolicy {
             })?;
         let eef_pos = f.start..f.start + f.len;
         let gripper = layout.field("gripper").ok().map(|g| g.start);
-        let delta = inference.delta.resolve(&model.meta.recon);
+        let recon = model.recon_in_use();
+        let delta = inference.delta.resolve(&recon.stats);
         Ok(SegDiffPolicy {
             model,
             inference,
@@ -137,12 +141,33 @@ impl SegDiffPolicy {
             slots: Slots::default(),
             eef_pos,
             gripper,
+            recon,
         })
     }
 
     /// The resolved threshold delta.
     pub fn delta(&self) -> f32 {
         self.delta
+    }
+
+    /// What eval_info.json records about the threshold: delta, the statistic it is, and
+    /// the measurement it came from (IS / SS, sample count, where it was read or measured).
+    pub fn delta_info(&self) -> serde_json::Value {
+        serde_json::json!({
+            "delta": self.delta,
+            "delta_statistic": self.inference.delta.to_string(),
+            "recon": {
+                "inversion_steps": self.recon.stats.inversion_steps,
+                "sampling_steps": self.recon.stats.sampling_steps,
+                "samples": self.recon.stats.n,
+                "max": self.recon.stats.max,
+                "p99": self.recon.stats.p99,
+                "p95": self.recon.stats.p95,
+                "source": self.recon.source,
+            },
+            "inversion_steps": self.inference.inversion_steps,
+            "sampling_steps": self.inference.sampling_steps,
+        })
     }
 
     /// The inference settings in use.
@@ -153,6 +178,14 @@ impl SegDiffPolicy {
     /// The model.
     pub fn model(&self) -> &SegDiffModel {
         &self.model
+    }
+
+    /// A normalised `L x ENC_DIM` trajectory (a buffer or a denoised sample) as actions.
+    fn decode_normalized(&self, traj: &[f32]) -> Result<Vec<Action>> {
+        let mut t = traj.to_vec();
+        self.model.model.spec.act_norm.unnormalize_slice(&mut t)?;
+        decode_all(&t)
+            .map_err(|e| EngineError::invalid("predicted trajectory", e, "decodable actions"))
     }
 
     /// Has the slot's end effector reached its keypose (segment end)?
@@ -230,6 +263,7 @@ impl SegDiffPolicy {
                     slot.queue.push_back(k);
                     slot.telemetry = Telemetry {
                         branch: Some("keypose".to_string()),
+                        target: Some(k),
                         ..Default::default()
                     };
                     continue;
@@ -310,6 +344,7 @@ impl SegDiffPolicy {
             // 3. Combine and update buffers.
             let mut interp_ms = 0.0;
             let n_rand = rand_rows.len();
+            let detail = self.slots.detail();
             for (j, &i) in predict.iter().enumerate() {
                 let r = rand_rows
                     .iter()
@@ -320,6 +355,23 @@ impl SegDiffPolicy {
                     .position(|&x| x == j)
                     .map(|p| &out[(n_rand + p) * tdim..(n_rand + p + 1) * tdim]);
                 let slot_buf = self.slots[i].buffer.clone();
+                // Rollout traces (detailed telemetry): every trajectory DTE chose from, in
+                // action space, before the buffer is replaced.
+                let mut plans = Vec::new();
+                if detail {
+                    for (name, traj) in [
+                        ("tau_rand", r),
+                        ("tau_prior", p),
+                        ("buffer", slot_buf.as_deref()),
+                    ] {
+                        if let Some(traj) = traj {
+                            plans.push(PlannedTrajectory {
+                                name: name.to_string(),
+                                actions: self.decode_normalized(traj)?,
+                            });
+                        }
+                    }
+                }
                 let o = combine(
                     mode,
                     self.inference.eta,
@@ -354,6 +406,15 @@ impl SegDiffPolicy {
                     branch: Some(o.branch.name().to_string()),
                     ..Default::default()
                 };
+                if detail {
+                    plans.push(PlannedTrajectory {
+                        name: "executed".to_string(),
+                        actions: actions.clone(),
+                    });
+                    t.plans = plans;
+                    t.target = actions.last().copied();
+                }
+                t.values.insert("delta".into(), f64::from(self.delta));
                 if let Some(v) = o.d_valid {
                     t.values.insert("d_valid".into(), f64::from(v));
                 }
@@ -384,11 +445,12 @@ impl SegDiffPolicy {
     }
 }
 
-slot_policy!(SegDiffPolicy, POLICY_NAME, |p| p
-    .model
-    .meta
-    .config
-    .n_obs_steps);
+slot_policy!(
+    SegDiffPolicy,
+    POLICY_NAME,
+    |p| p.model.meta.config.n_obs_steps,
+    info = |p| p.delta_info()
+);
 
 /// Branch names in table order (for counters).
 pub fn branch_names() -> Vec<&'static str> {
