@@ -33,9 +33,9 @@ fi
 
 t0=$SECONDS
 WHEELS="$REPO/target/wheels"
-# One compile job unless told otherwise: these machines have two cores, shared.
-(cd "$REPO/python" && CARGO_BUILD_JOBS="${CARGO_BUILD_JOBS:-1}" \
-  "$VENV/bin/maturin" build --release --quiet --interpreter "$VENV/bin/python" --out "$WHEELS")
+# Cargo's own job count (CARGO_BUILD_JOBS if set): on a fresh clone this build compiles the
+# release dependencies that `make test` then reuses, so it must not run narrower than that.
+(cd "$REPO/python" && "$VENV/bin/maturin" build --release --quiet --interpreter "$VENV/bin/python" --out "$WHEELS")
 WHEEL="$(ls -t "$WHEELS"/segbench-*-abi3-*.whl | head -n 1)"
 built=$((SECONDS - t0))
 STAMP="$VENV/.segbench_wheel.sha256"
