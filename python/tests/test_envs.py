@@ -220,3 +220,21 @@ def test_a_rust_panic_is_a_python_exception():
 def test_bad_render_mode_names_the_accepted_ones():
     with pytest.raises(ValueError, match="render_mode: 'human' .accepted: None"):
         segbench.SegbenchEnv("lift_cube", render_mode="human")
+
+
+def test_the_rust_vector_env_seeds_like_gymnasiums_sync_vector_env():
+    # Same seed convention (sub-env i gets seed + i), so switching vectorization_mode between
+    # "sync" and "vector_entry_point" keeps every episode.
+    sync = gym.make_vec("segbench/package-v0", num_envs=3, vectorization_mode="sync")
+    rust = segbench.make_vec("package", 3)
+    a, _ = sync.reset(seed=42)
+    b, _ = rust.reset(seed=42)
+    for k in a:
+        assert a[k].tobytes() == b[k].tobytes(), k
+    actions = np.concatenate([a["eef_pos"], a["eef_quat"], a["gripper"]], axis=1)
+    for _ in range(5):
+        a, ra, ta, tra, _ = sync.step(actions)
+        b, rb, tb, trb, _ = rust.step(actions)
+        for k in a:
+            assert a[k].tobytes() == b[k].tobytes(), k
+        assert (ra == rb).all() and (ta == tb).all() and (tra == trb).all()
