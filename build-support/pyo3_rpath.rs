@@ -10,10 +10,13 @@
 fn emit_python_rpath() {
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-changed=../build-support/pyo3_rpath.rs");
-    println!("cargo:rerun-if-env-changed=PYO3_PYTHON");
     if std::env::var_os("CARGO_FEATURE_PYTHON").is_none() {
         return;
     }
+    // Only where the rpath depends on it: maturin sets PYO3_PYTHON and plain cargo does not,
+    // so watching it without the feature reran these build scripts (and rebuilt their
+    // crates, ~70 s) at every switch between `make test` and a wheel build.
+    println!("cargo:rerun-if-env-changed=PYO3_PYTHON");
     let python = std::env::var("PYO3_PYTHON").unwrap_or_else(|_| "python3".to_string());
     let out = std::process::Command::new(&python)
         .args([
