@@ -270,12 +270,25 @@ fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
 where
     DB::ErrorType: 'static,
 {
+    draw_legend_sized(chart, position, 14)
+}
+
+/// [`draw_legend`] with labels of `font` pixels (the trace and report figures' small
+/// panels use 12).
+pub(crate) fn draw_legend_sized<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    font: u32,
+) -> DrawResult<()>
+where
+    DB::ErrorType: 'static,
+{
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .position(position)
-        .label_font(("sans-serif", 14))
+        .label_font(("sans-serif", font))
         .draw()?;
     Ok(())
 }

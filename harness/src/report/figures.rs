@@ -6,7 +6,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::page::{figure, Figure};
-use crate::cmd::plot::{draw_err, publish, DrawResult};
+use crate::cmd::plot::{draw_err, draw_legend_sized, publish, DrawResult};
 use crate::error::HarnessError;
 use crate::results::{dataset_rel, EvalRecord, LossPoint, PLOTS_DIR};
 use crate::sweep::keys::short;
@@ -88,13 +88,7 @@ pub fn draw_loss(path: &Path, series: &[LossSeries]) -> Result<(), HarnessError>
                             PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
                         });
                 }
-                chart
-                    .configure_series_labels()
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .label_font(("sans-serif", 12))
-                    .position(SeriesLabelPosition::UpperRight)
-                    .draw()?;
+                draw_legend_sized(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
             }
             root.present()?;
             Ok(())

@@ -13,7 +13,7 @@ use plotters::prelude::*;
 use segbench_data::dataset::Dataset;
 
 use super::EpisodeTrace;
-use crate::cmd::plot::{draw_err, pad_range, publish, DrawResult};
+use crate::cmd::plot::{draw_err, draw_legend_sized, pad_range, publish, DrawResult};
 use crate::error::HarnessError;
 
 /// Demonstrations drawn under a trace: end-effector paths and commanded positions.
@@ -186,13 +186,7 @@ where
             BLACK.filled(),
         )))?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 12))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
+    draw_legend_sized(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
     Ok(())
 }
 
@@ -246,13 +240,7 @@ where
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
     if !series.is_empty() {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()?;
+        draw_legend_sized(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
     }
     Ok(())
 }

@@ -86,23 +86,33 @@ pub struct ReconValues {
     pub rmse: Vec<f32>,
 }
 
+/// The STM samples `cfg` trains on, built from `episodes` (training, and measuring the
+/// reconstruction statistics again at load, [`crate::segdiff::recon`], build them here).
+pub fn training_samples(
+    cfg: &SegDiffConfig,
+    episodes: &[crate::samples::TrainEpisode],
+    layout: &ObsLayout,
+) -> Result<SampleSet> {
+    build_segdiff_samples(
+        episodes,
+        cfg.n_obs_steps,
+        cfg.interp_len,
+        cfg.interpolation,
+        &cfg.keypose,
+        layout,
+    )
+    .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))
+}
+
 /// Trains SegDiff on `episodes`.
 pub fn train_segdiff(
     data: &TrainData,
     cfg: &SegDiffConfig,
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<(SegDiffModel, ReconValues)> {
-    let (episodes, device) = (data.episodes, data.device);
+    let device = data.device;
     cfg.validate()?;
-    let samples = build_segdiff_samples(
-        episodes,
-        cfg.n_obs_steps,
-        cfg.interp_len,
-        cfg.interpolation,
-        &cfg.keypose,
-        data.obs_layout,
-    )
-    .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))?;
+    let samples = training_samples(cfg, data.episodes, data.obs_layout)?;
     let mut last_loss = f32::NAN;
     let model = CondModel::train(
         &samples,

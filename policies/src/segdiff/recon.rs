@@ -15,8 +15,7 @@ use crate::api::LoadData;
 use crate::common::checkpoint::{read_checkpoint_meta, write_atomic};
 use crate::common::error::{EngineError, Result};
 use crate::segdiff::config::{ReconStats, SegDiffInference};
-use crate::segdiff::model::{reconstruction_rmse, SegDiffModel};
-use crate::segdiff::samples::build_segdiff_samples;
+use crate::segdiff::model::{reconstruction_rmse, training_samples, SegDiffModel};
 
 /// `format` of a cache file.
 pub const RECON_CACHE_FORMAT: &str = "segbench.segdiff.recon/1";
@@ -131,15 +130,7 @@ pub fn measure(
     ss: usize,
 ) -> Result<ReconStats> {
     let cfg = &model.meta.config;
-    let samples = build_segdiff_samples(
-        episodes,
-        cfg.n_obs_steps,
-        cfg.interp_len,
-        cfg.interpolation,
-        &cfg.keypose,
-        &model.meta.obs_layout,
-    )
-    .map_err(|e| EngineError::invalid("training demonstrations", e, "episodes usable for STM"))?;
+    let samples = training_samples(cfg, episodes, &model.meta.obs_layout)?;
     if samples.n != model.meta.train_samples {
         return Err(EngineError::invalid(
             "training demonstrations",
