@@ -59,6 +59,18 @@ pub trait Env: Send {
         let _ = terminate;
         false
     }
+    /// Starts an episode at a recorded simulator state (a dataset's `states` row, the layout
+    /// [`Env::sim_state`] returns), after a reset with `seed`. Dataset replay uses it for
+    /// files that do not record their demos' seeds (robomimic's human datasets). Tasks that
+    /// cannot restore a state (the native suite, whose datasets always record seeds) report
+    /// [`EnvError::Unsupported`].
+    fn reset_to_state(&mut self, seed: u64, state: &[f64]) -> Result<Observation, EnvError> {
+        let _ = (seed, state);
+        Err(EnvError::Unsupported {
+            task: self.spec().id.clone(),
+            what: "start at a recorded simulator state".into(),
+        })
+    }
     /// Parameters that recreate this env (written to the dataset's `env_args`).
     fn env_args(&self) -> serde_json::Value {
         serde_json::json!({ "env_name": self.spec().id, "type": "segbench" })

@@ -45,6 +45,9 @@ pub enum EnvError {
     /// Unknown task id.
     #[error("unknown task `{id}`; known tasks: {}", known.join(", "))]
     UnknownTask { id: String, known: Vec<String> },
+    /// The task cannot do what was asked (e.g. start at a recorded simulator state).
+    #[error("task `{task}` cannot {what}")]
+    Unsupported { task: String, what: String },
     /// Anything a backend (physics, Python) reports, with the task it concerns.
     #[error("task `{task}`: {message}")]
     Backend { task: String, message: String },

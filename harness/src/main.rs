@@ -221,6 +221,25 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         demo: usize,
     },
+    /// Replay a dataset's actions open loop from each demo's recorded start and report how
+    /// many still succeed (the replay gate sweeps run before training).
+    Replay {
+        /// Demo file (segbench's own or a robomimic low-dim dataset).
+        #[arg(long, visible_alias = "demos")]
+        dataset: PathBuf,
+        /// Task to replay in (default: the one the file records).
+        #[arg(long)]
+        task: Option<String>,
+        /// Only the first N demos.
+        #[arg(long)]
+        max_demos: Option<usize>,
+        /// Share of demos that must succeed, in [0, 1].
+        #[arg(long, default_value_t = segbench::cmd::replay::DEFAULT_MIN_SUCCESS)]
+        min_success: f64,
+        /// Also write the report (JSON) here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Measure performance (benchmarks, not tests): env steps/s, policy training samples/s
     /// and per-control-step latency, against a PyTorch reference when one is installed.
     Bench(segbench::cmd::bench::BenchArgs),
@@ -341,6 +360,21 @@ fn main() -> Result<()> {
             plot,
             plot_demo: demo,
         })?,
+        Cmd::Replay {
+            dataset,
+            task,
+            max_demos,
+            min_success,
+            out,
+        } => cmd::replay::run(
+            &cmd::replay::ReplayJob {
+                dataset,
+                task,
+                max_demos,
+                min_success,
+            },
+            out.as_deref(),
+        )?,
         Cmd::Bench(args) => cmd::bench::run(&args, threads)?,
     }
     Ok(())

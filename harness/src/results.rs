@@ -65,6 +65,25 @@ pub fn collect_marker_path(dataset: &Path) -> PathBuf {
     dataset.with_extension("json")
 }
 
+/// The paper's success rate for one table cell (a sweep's `[paper]` entry, resolved).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PaperCell {
+    /// Variant label.
+    pub variant: String,
+    /// Resolved task id.
+    pub task: String,
+    /// Demo count.
+    pub n_demos: usize,
+    /// Success fraction the paper reports.
+    pub success: f64,
+}
+
+/// The replay gate's report of a sweep dataset (`data/<key>.replay.json`): a
+/// [`crate::cmd::replay::ReplayReport`].
+pub fn replay_report_path(dataset: &Path) -> PathBuf {
+    dataset.with_extension("replay.json")
+}
+
 /// A training directory, relative to the sweep's output directory.
 pub fn train_rel(short_key: &str) -> PathBuf {
     Path::new(TRAIN_DIR).join(short_key)
@@ -392,6 +411,8 @@ impl EvalRecord {
 pub struct SweepResults {
     /// Every evaluation found.
     pub records: Vec<EvalRecord>,
+    /// The paper's numbers for some cells (the sweep's `[paper]` table, from plan.json).
+    pub paper: Vec<PaperCell>,
     /// Task order (from plan.json, else first appearance).
     pub tasks: Vec<String>,
     /// Variant order (from plan.json, else first appearance).
@@ -471,6 +492,7 @@ pub fn load_results(root: &Path) -> Result<SweepResults, HarnessError> {
     }
     if let Some(plan) = read_plan(root)? {
         res.tasks = plan.tasks;
+        res.paper = plan.paper;
         res.variants = plan.variants.into_iter().map(|v| v.label).collect();
     }
     // Anything not in the plan (an older plan, a merged directory) goes last, in order seen.

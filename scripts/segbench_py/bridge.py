@@ -115,6 +115,16 @@ class EnvHandle:
         obs = out[0] if isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict) else out
         return self._check_obs(obs, "reset"), self._state()
 
+    def reset_to_state(self, seed, state):
+        """Starts an episode at a recorded simulator state (float64 bytes) if the env has
+        ``reset_to_state(state, seed=...)``; returns what :meth:`reset` returns."""
+        f = getattr(self.env, "reset_to_state", None)
+        if not callable(f):
+            raise NotImplementedError(f"{self.name}: the environment has no reset_to_state(state, seed)")
+        out = f(np.frombuffer(state, dtype=np.float64), seed=int(seed))
+        obs = out[0] if isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict) else out
+        return self._check_obs(obs, "reset_to_state"), self._state()
+
     def step(self, action):
         """One step; returns ``(obs, reward, terminated, truncated, success, state)``."""
         out = self.env.step(np.asarray(action, dtype=np.float64))

@@ -201,6 +201,32 @@ class RobosuiteEnv:
         self._obs = self._flatten(raw)
         return self._obs.copy(), {"success": False}
 
+    def reset_to_state(self, state, seed=0):
+        """Starts an episode at a recorded MuJoCo state ``[time, qpos, qvel]`` (robomimic's
+        ``states`` row, what :meth:`sim_state` returns); returns ``(obs, info)``.
+
+        The episode is first reset with ``seed`` (so the perturbation schedule and the
+        placement generator are defined), then the state is written and the kinematics
+        recomputed, as robomimic's ``reset_to`` does for its dataset playback.
+        """
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        self.reset(seed=seed)
+        want = self.env.sim.get_state().flatten().size
+        if state.size != want:
+            raise ValueError(
+                f"state has {state.size} values, robosuite {TASKS[self.task].env_name} has {want} "
+                "(time, qpos, qvel): a dataset of another task or robosuite version"
+            )
+        if not np.all(np.isfinite(state)):
+            raise ValueError("state has non-finite values")
+        self.env.sim.set_state_from_flattened(state)
+        self.env.sim.forward()
+        raw = self.env._get_observations(force_update=True)
+        self._last_raw = raw
+        self._rest_z = float(self.object_pose()[0][2])
+        self._obs = self._flatten(raw)
+        return self._obs.copy(), {"success": False}
+
     def step(self, action):
         """Applies one absolute pose action; returns ``(obs, reward, terminated, truncated, info)``."""
         if self._steps is None:

@@ -120,6 +120,25 @@ impl PythonEnv {
         self.steps
     }
 
+    /// Bookkeeping after a reset (seeded or to a state): a failed one leaves no episode.
+    fn started(
+        &mut self,
+        result: Result<(Vec<f32>, Vec<f32>), EnvError>,
+    ) -> Result<Observation, EnvError> {
+        match result {
+            Ok((obs, state)) => {
+                self.sim_state = state;
+                self.steps = 0;
+                self.phase = Phase::Running;
+                Ok(Observation::new(obs))
+            }
+            Err(e) => {
+                self.phase = Phase::NotReset;
+                Err(e)
+            }
+        }
+    }
+
     fn backend(&self, message: String) -> EnvError {
         EnvError::Backend {
             task: self.spec.id.clone(),
@@ -146,18 +165,24 @@ impl Env for PythonEnv {
                 .map_err(|e| py_error(py, &e, &id, "reading reset's result"))?;
             Ok::<_, EnvError>((f32s(&obs), f32s(&state)))
         });
-        match result {
-            Ok((obs, state)) => {
-                self.sim_state = state;
-                self.steps = 0;
-                self.phase = Phase::Running;
-                Ok(Observation::new(obs))
-            }
-            Err(e) => {
-                self.phase = Phase::NotReset;
-                Err(e)
-            }
-        }
+        self.started(result)
+    }
+
+    fn reset_to_state(&mut self, seed: u64, state: &[f64]) -> Result<Observation, EnvError> {
+        let id = self.spec.id.clone();
+        let bytes: Vec<u8> = state.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let result = Python::attach(|py| {
+            let out = self
+                .handle
+                .bind(py)
+                .call_method1("reset_to_state", (seed, PyBytes::new(py, &bytes)))
+                .map_err(|e| py_error(py, &e, &id, &format!("reset_to_state(seed={seed})")))?;
+            let (obs, state): (Bound<'_, PyBytes>, Bound<'_, PyBytes>) = out
+                .extract()
+                .map_err(|e| py_error(py, &e, &id, "reading reset_to_state's result"))?;
+            Ok::<_, EnvError>((f32s(&obs), f32s(&state)))
+        });
+        self.started(result)
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {

@@ -13,6 +13,7 @@ pub mod keyposes;
 pub mod plot;
 pub mod policies;
 pub mod regress;
+pub mod replay;
 pub mod report;
 pub mod sweep;
 pub mod table;

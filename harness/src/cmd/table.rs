@@ -16,7 +16,7 @@ use std::path::Path;
 
 use crate::atomic::write_atomic;
 use crate::error::HarnessError;
-use crate::results::{load_results, EvalRecord, SweepResults, EVAL_INFO, TABLE_FILES};
+use crate::results::{load_results, EvalRecord, PaperCell, SweepResults, EVAL_INFO, TABLE_FILES};
 use crate::stats::{bootstrap_mean_ci, mean, std_dev, wilson, Z95};
 
 /// Bootstrap resamples for the `Avg` interval.
@@ -80,6 +80,8 @@ pub struct Table {
     pub tasks: Vec<String>,
     /// Rows.
     pub rows: Vec<Row>,
+    /// The paper's numbers, printed after ours in their cells (the sweep's `[paper]`).
+    pub paper: Vec<PaperCell>,
 }
 
 /// The cell of one (row, task): the records are that cell's training seeds.
@@ -193,7 +195,11 @@ pub fn build_table(records: &[EvalRecord], tasks: &[String], variants: &[String]
             });
         }
     }
-    Table { tasks, rows }
+    Table {
+        tasks,
+        rows,
+        paper: Vec::new(),
+    }
 }
 
 fn pct(x: f64) -> String {
@@ -250,6 +256,14 @@ pub fn format_avg(a: &AvgCell) -> String {
 }
 
 impl Table {
+    /// The paper's number for row `r`'s cell of `task`, if the sweep gives one.
+    pub fn paper_value(&self, r: &Row, task: &str) -> Option<f64> {
+        self.paper
+            .iter()
+            .find(|p| p.variant == r.variant && p.task == task && p.n_demos == r.n_demos)
+            .map(|p| p.success)
+    }
+
     /// The Markdown table, with a legend.
     pub fn markdown(&self) -> String {
         let mut s = String::from("| Method |");
@@ -263,9 +277,13 @@ impl Table {
         s.push_str("---:|\n");
         for r in &self.rows {
             s.push_str(&format!("| {} |", r.label.replace('|', "\\|")));
-            for c in &r.cells {
+            for (c, task) in r.cells.iter().zip(&self.tasks) {
+                let paper = self
+                    .paper_value(r, task)
+                    .map(|p| format!(" (paper {})", pct(p)))
+                    .unwrap_or_default();
                 s.push_str(&format!(
-                    " {} |",
+                    " {}{paper} |",
                     c.as_ref().map(format_cell).unwrap_or_else(|| "—".into())
                 ));
             }
@@ -298,6 +316,9 @@ impl Table {
             list(&seeds),
             list(&eps)
         ));
+        if !self.paper.is_empty() {
+            s.push_str(" (paper x): the paper's success rate for that cell.");
+        }
         if self
             .rows
             .iter()
@@ -434,7 +455,8 @@ pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> 
             ),
         });
     }
-    let table = build_table(&res.records, &res.tasks, &res.variants);
+    let mut table = build_table(&res.records, &res.tasks, &res.variants);
+    table.paper = res.paper.clone();
     write_atomic(&root.join(TABLE_FILES[0]), table.markdown().as_bytes())?;
     write_atomic(&root.join(TABLE_FILES[1]), table.wide_csv()?.as_bytes())?;
     write_atomic(&root.join(TABLE_FILES[2]), table.long_csv()?.as_bytes())?;

@@ -55,6 +55,10 @@ pub const DEFAULT_POLICY: &str = "segdiff";
 /// The profile a variant uses when neither it nor its policy's defaults name one.
 pub const DEFAULT_PROFILE: &str = "quick";
 
+fn default_replay_min_success() -> f64 {
+    crate::cmd::replay::DEFAULT_MIN_SUCCESS
+}
+
 /// A whole sweep file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -84,6 +88,18 @@ pub struct SweepConfig {
     /// demos (the file must hold at least N). Default: none (every task is collected).
     #[serde(default)]
     pub datasets: BTreeMap<String, std::path::PathBuf>,
+    /// The replay gate (`segbench replay`): before any training on a dataset, collected or
+    /// from `datasets`, its actions are replayed open loop from each demo's recorded start,
+    /// and the sweep stops naming the file unless at least this share of demos succeeds.
+    /// Default 0.95; 0 turns the gate off.
+    #[serde(default = "default_replay_min_success")]
+    pub replay_min_success: f64,
+    /// The paper's numbers, printed beside ours by `segbench table`: variant label -> task
+    /// -> demo count -> success fraction, e.g. `[paper.SegDiff]` then
+    /// `robosuite_can = { 30 = 0.66, 100 = 0.92 }`. Every label, task and demo count must
+    /// be one of the sweep's. Default: none.
+    #[serde(default)]
+    pub paper: BTreeMap<String, BTreeMap<String, BTreeMap<String, f64>>>,
     /// The rows. Required, non-empty.
     #[serde(default, rename = "variant")]
     pub variants: Vec<VariantSpec>,

@@ -18,7 +18,7 @@ use super::config::{self, field_err, SweepConfig};
 use super::keys::{collect_key, dataset_key, eval_key, short, train_key};
 use super::variants::{expand_variants, resolve_task, Variant};
 use crate::error::HarnessError;
-use crate::results::{dataset_rel, eval_rel, train_rel};
+use crate::results::{dataset_rel, eval_rel, train_rel, PaperCell};
 use crate::rollout::RolloutConfig;
 
 /// A demo collection job, or (with `source`) an existing dataset the sweep reads instead.
@@ -114,6 +114,16 @@ pub struct JobGraph {
     pub trains: Vec<TrainNode>,
     /// Evaluations, ordered by variant, task, demo count, seed.
     pub evals: Vec<EvalNode>,
+    /// The replay gate every dataset passes before training (`SweepConfig::replay_min_success`).
+    #[serde(default = "default_gate")]
+    pub replay_min_success: f64,
+    /// The paper's numbers for some cells (`SweepConfig::paper`), for the table.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub paper: Vec<PaperCell>,
+}
+
+fn default_gate() -> f64 {
+    crate::cmd::replay::DEFAULT_MIN_SUCCESS
 }
 
 impl CollectNode {
@@ -259,6 +269,8 @@ pub fn expand(cfg: &SweepConfig) -> Result<JobGraph, HarnessError> {
     }
     let variants = expand_variants(cfg, &tasks)?;
     let datasets = resolve_datasets(cfg, &tasks)?;
+    crate::cmd::replay::check_min_success("replay_min_success", cfg.replay_min_success)?;
+    let paper = resolve_paper(cfg, &variants)?;
 
     let mut collects: Vec<CollectNode> = Vec::new();
     let mut trains: Vec<TrainNode> = Vec::new();
@@ -362,7 +374,64 @@ pub fn expand(cfg: &SweepConfig) -> Result<JobGraph, HarnessError> {
         collects,
         trains,
         evals,
+        replay_min_success: cfg.replay_min_success,
+        paper,
     })
+}
+
+/// The sweep's `[paper]` table resolved against its variants, tasks and demo counts.
+fn resolve_paper(cfg: &SweepConfig, variants: &[Variant]) -> Result<Vec<PaperCell>, HarnessError> {
+    let mut cells = Vec::new();
+    for (label, by_task) in &cfg.paper {
+        let field = format!("paper.{label}");
+        let Some(v) = variants.iter().find(|v| &v.label == label) else {
+            let known: Vec<&str> = variants.iter().map(|v| v.label.as_str()).collect();
+            return Err(field_err(
+                &field,
+                label,
+                format!("a variant label ({})", known.join(", ")),
+            ));
+        };
+        for (task, by_demos) in by_task {
+            let field = format!("{field}.{task}");
+            let id = resolve_task(&field, task)?;
+            if !v.tasks.contains(&id) {
+                return Err(field_err(
+                    &field,
+                    task,
+                    format!("one of the variant's tasks ({})", v.tasks.join(", ")),
+                ));
+            }
+            for (n, &success) in by_demos {
+                let field = format!("{field}.{n}");
+                let n_demos: usize =
+                    n.parse()
+                        .ok()
+                        .filter(|d| v.demos.contains(d))
+                        .ok_or_else(|| {
+                            field_err(
+                                &field,
+                                n,
+                                format!("one of the variant's demo counts ({:?})", v.demos),
+                            )
+                        })?;
+                if !(0.0..=1.0).contains(&success) {
+                    return Err(field_err(
+                        &field,
+                        &success.to_string(),
+                        "a success fraction in [0, 1]",
+                    ));
+                }
+                cells.push(PaperCell {
+                    variant: label.clone(),
+                    task: id.clone(),
+                    n_demos,
+                    success,
+                });
+            }
+        }
+    }
+    Ok(cells)
 }
 
 /// Reads, validates and expands a sweep file; returns the graph and the file's text.

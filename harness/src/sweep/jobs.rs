@@ -17,16 +17,24 @@ use crate::atomic::write_atomic;
 use crate::checkpoint::TrainDemos;
 use crate::cmd::collect::collect;
 use crate::cmd::eval::{eval_traced, EvalJob};
+use crate::cmd::replay::{replay, ReplayJob, ReplayReport};
 use crate::cmd::train::{train, TrainJob};
 use crate::error::{io_err, HarnessError};
 use crate::results::{
-    collect_marker_path, read_result, weights_path, write_result, CollectMarker, EvalInfo,
-    ResolvedConfig, SweepJob, TrainMarker, EVAL_INFO, RECON_CSV, RESOLVED_CONFIG, TRAIN_MARKER,
+    collect_marker_path, read_result, replay_report_path, weights_path, write_result,
+    CollectMarker, EvalInfo, ResolvedConfig, SweepJob, TrainMarker, EVAL_INFO, RECON_CSV,
+    RESOLVED_CONFIG, TRAIN_MARKER,
 };
 use crate::trace::TRACE_DIR;
 
-/// Collects a dataset under a name private to this process, then publishes it by rename.
-pub fn run_collect(out: &Path, c: &CollectNode, shard: Shard) -> Result<(), HarnessError> {
+/// Collects a dataset under a name private to this process, passes it through the replay
+/// gate (unless `min_success` is 0), then publishes it by rename.
+pub fn run_collect(
+    out: &Path,
+    c: &CollectNode,
+    shard: Shard,
+    min_success: f64,
+) -> Result<(), HarnessError> {
     if let Some(src) = &c.source {
         // Only reached when the file went missing after the sweep was expanded.
         return Err(HarnessError::Io {
@@ -44,7 +52,13 @@ pub fn run_collect(out: &Path, c: &CollectNode, shard: Shard) -> Result<(), Harn
         shard.count,
         std::process::id()
     ));
-    let report = match collect(&c.task, c.n_demos, &tmp, false) {
+    let collected = collect(&c.task, c.n_demos, &tmp, false).and_then(|r| {
+        if min_success > 0.0 {
+            gate(&tmp, &final_path, None, min_success)?;
+        }
+        Ok(r)
+    });
+    let report = match collected {
         Ok(r) => r,
         Err(e) => {
             let _ = std::fs::remove_file(&tmp);
@@ -63,6 +77,54 @@ pub fn run_collect(out: &Path, c: &CollectNode, shard: Shard) -> Result<(), Harn
             seed_scheme: DEMO_SEED_SCHEME.to_string(),
         },
     )
+}
+
+/// Replays `file` (named `published` in the report) and writes the report beside the sweep's
+/// dataset path, passed or not; errors when the gate fails.
+fn gate(
+    file: &Path,
+    published: &Path,
+    max_demos: Option<usize>,
+    min_success: f64,
+) -> Result<ReplayReport, HarnessError> {
+    let mut report = replay(&ReplayJob {
+        dataset: file.to_path_buf(),
+        task: None,
+        max_demos,
+        min_success,
+    })?;
+    report.dataset = published.display().to_string();
+    write_result(&replay_report_path(published), &report)?;
+    report.check()?;
+    Ok(report)
+}
+
+/// The replay gate of an existing dataset (`[datasets]`) over the demos a training takes
+/// from it, once per sweep directory: a passed report for the same demo count and gate is
+/// reused. Returns whether the file was replayed now.
+pub fn gate_source(out: &Path, c: &CollectNode, min_success: f64) -> Result<bool, HarnessError> {
+    let Some(src) = &c.source else {
+        return Ok(false);
+    };
+    let at = out.join(c.rel_path());
+    if let Ok(r) = read_result::<ReplayReport>(&replay_report_path(&at)) {
+        if r.passed && r.demos == c.n_demos && r.min_success == min_success {
+            return Ok(false);
+        }
+    }
+    if let Some(dir) = at.parent() {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    let mut report = replay(&ReplayJob {
+        dataset: src.clone(),
+        task: Some(c.task.clone()),
+        max_demos: Some(c.n_demos),
+        min_success,
+    })?;
+    report.dataset = src.display().to_string();
+    write_result(&replay_report_path(&at), &report)?;
+    report.check()?;
+    Ok(true)
 }
 
 /// Trains one model; returns a warning when the trainer resolved a different config than

@@ -15,7 +15,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 
 use super::graph::{EvalNode, JobGraph};
-use super::jobs::{run_collect, run_eval, run_train};
+use super::jobs::{gate_source, run_collect, run_eval, run_train};
 use super::requirements;
 use super::shard::Shard;
 use super::shard_state;
@@ -332,7 +332,7 @@ pub fn run_sweep(
                 let t0 = Instant::now();
                 let desc = describe_collect(c);
                 overall.set_message(format!("{label}: {desc}"));
-                match run_collect(out, c, opts.shard) {
+                match run_collect(out, c, opts.shard, graph.replay_min_success) {
                     Ok(()) => {
                         let secs = t0.elapsed().as_secs_f64();
                         time_left.record(COLLECT, secs, c.n_demos as f64);
@@ -351,6 +351,32 @@ pub fn run_sweep(
                 }
                 overall.inc(1);
                 update_overall(&time_left, pending_units);
+            }
+            // An existing dataset's replay gate, once, before its first training.
+            if c.source.is_some()
+                && graph.replay_min_success > 0.0
+                && !done_collects.contains(&c.key)
+                && !failed_collects.contains_key(&c.key)
+            {
+                let desc = format!("replay gate {}", describe_collect(c));
+                let t0 = Instant::now();
+                match gate_source(out, c, graph.replay_min_success) {
+                    Ok(ran) => {
+                        done_collects.insert(c.key.clone());
+                        if ran {
+                            say(format!(
+                                "{desc} passed ({:.1}s)",
+                                t0.elapsed().as_secs_f64()
+                            ));
+                        }
+                    }
+                    Err(e) => {
+                        let msg = e.to_string();
+                        say(format!("FAILED {desc}: {msg}"));
+                        summary.fail("collect", desc, msg.clone());
+                        failed_collects.insert(c.key.clone(), msg);
+                    }
+                }
             }
             if let Some(msg) = failed_collects.get(&t.collect_key) {
                 let reason = format!("its dataset failed: {msg}");

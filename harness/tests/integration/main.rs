@@ -11,6 +11,7 @@ mod bench_smoke;
 mod determinism;
 mod keyposes;
 mod regress;
+mod replay;
 mod report;
 mod slurm;
 mod sweep_config;

@@ -345,3 +345,45 @@ fn shipped_sweeps_expand() {
         assert!(names.iter().any(|n| n == want), "{want} in {names:?}");
     }
 }
+
+#[test]
+fn paper_numbers_resolve_against_the_sweeps_cells() {
+    let rows = "[[variant]]\nlabel = \"SegDiff\"\n\n[[variant]]\nlabel = \"RAND\"\neval_sets = { mode = \"rand\" }\n";
+    let g = graph(&format!(
+        "{rows}\n[paper.SegDiff]\nlift_cube = {{ 3 = 0.8 }}\nreach_target-v0 = {{ 3 = 1.0 }}\n"
+    ));
+    let mut cells: Vec<(String, String, usize, f64)> = g
+        .paper
+        .iter()
+        .map(|p| (p.variant.clone(), p.task.clone(), p.n_demos, p.success))
+        .collect();
+    cells.sort_by(|a, b| a.1.cmp(&b.1));
+    assert_eq!(
+        cells,
+        [
+            ("SegDiff".into(), "lift_cube-v0".into(), 3, 0.8),
+            ("SegDiff".into(), "reach_target-v0".into(), 3, 1.0)
+        ]
+    );
+    // Each part must name one of the sweep's cells, and the value must be a fraction.
+    let e = error_with(&format!("{rows}\n[paper.DP]\nlift_cube = {{ 3 = 0.8 }}\n"));
+    assert!(e.contains("paper.DP") && e.contains("SegDiff, RAND"), "{e}");
+    let e = error_with(&format!(
+        "{rows}\n[paper.SegDiff]\npackage = {{ 3 = 0.8 }}\n"
+    ));
+    assert!(
+        e.contains("paper.SegDiff.package") && e.contains("variant's tasks"),
+        "{e}"
+    );
+    let e = error_with(&format!(
+        "{rows}\n[paper.SegDiff]\nlift_cube = {{ 30 = 0.8 }}\n"
+    ));
+    assert!(
+        e.contains("paper.SegDiff.lift_cube.30") && e.contains("[3]"),
+        "{e}"
+    );
+    let e = error_with(&format!(
+        "{rows}\n[paper.SegDiff]\nlift_cube = {{ 3 = 86 }}\n"
+    ));
+    assert!(e.contains("86") && e.contains("[0, 1]"), "{e}");
+}

@@ -297,9 +297,14 @@ fn existing_datasets_replace_collection_and_are_keyed_by_content() {
     let s = run_sweep(&graph, &text, &opts(&out)).unwrap();
     assert!(s.failed.is_empty(), "{:?}", s.failed);
     assert_eq!(s.collect.ran, 0);
+    // The data directory holds only the replay gate's report.
+    let data: Vec<String> = std::fs::read_dir(out.join("data"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     assert!(
-        !out.join("data").exists(),
-        "an existing dataset was collected"
+        data.len() == 1 && data[0].ends_with(".replay.json"),
+        "an existing dataset was collected: {data:?}"
     );
     let infos = files_named(&out, "train_info.json");
     assert_eq!(infos.len(), 2);

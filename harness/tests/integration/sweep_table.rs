@@ -8,8 +8,8 @@ use std::path::Path;
 use segbench::cmd::plot::{curves, default_curves, plot_sweep};
 use segbench::cmd::table::{build_table, write_tables};
 use segbench::results::{
-    load_results, write_plan, write_result, Aggregated, EvalInfo, ResolvedConfig, SweepJob,
-    EVAL_INFO, RESOLVED_CONFIG,
+    load_results, write_plan, write_result, Aggregated, EvalInfo, PaperCell, ResolvedConfig,
+    SweepJob, EVAL_INFO, RESOLVED_CONFIG,
 };
 use segbench::rollout::RolloutConfig;
 use segbench::sweep::{JobGraph, Variant};
@@ -110,7 +110,8 @@ fn write_eval(
 }
 
 /// A plan giving the column (task) and row (variant) order.
-fn write_order(root: &Path, tasks: &[&str], labels: &[&str]) {
+/// (With the paper's numbers for some cells.)
+fn write_order_with(root: &Path, tasks: &[&str], labels: &[&str], paper: Vec<PaperCell>) {
     let variants = labels
         .iter()
         .enumerate()
@@ -136,6 +137,8 @@ fn write_order(root: &Path, tasks: &[&str], labels: &[&str]) {
         collects: vec![],
         trains: vec![],
         evals: vec![],
+        replay_min_success: 0.95,
+        paper,
     };
     write_plan(root, &plan).unwrap();
 }
@@ -159,7 +162,14 @@ fn table_matches_hand_computed_numbers() {
     write_eval(r, B, "SegDiff", 0, 50, 0, 10, 10, none, 25);
     write_eval(r, B, "SegDiff", 0, 50, 1, 9, 10, none, 25);
     write_eval(r, A, "RAND", 1, 50, 0, 5, 10, rand, 25);
-    write_order(r, &[A, B], &["SegDiff", "RAND"]);
+    // The paper's number for one cell is printed beside ours.
+    let paper = PaperCell {
+        variant: "SegDiff".into(),
+        task: B.into(),
+        n_demos: 50,
+        success: 0.86,
+    };
+    write_order_with(r, &[A, B], &["SegDiff", "RAND"], vec![paper]);
     // An eval_info.json that no sweep wrote (`segbench eval --out`) is skipped, not counted.
     write_result(&r.join("loose").join(EVAL_INFO), &eval_info(A, 1, 2, None)).unwrap();
 
@@ -217,7 +227,7 @@ fn table_matches_hand_computed_numbers() {
     );
     assert!(
         md.contains(
-            "| SegDiff | 70.0 ± 14.1 [48, 85] | 95.0 ± 7.1 [76, 99] | 82.5 ± 10.6 [70, 95] |"
+            "| SegDiff | 70.0 ± 14.1 [48, 85] | 95.0 ± 7.1 [76, 99] (paper 86.0) | 82.5 ± 10.6 [70, 95] |"
         ),
         "{md}"
     );
@@ -229,6 +239,7 @@ fn table_matches_hand_computed_numbers() {
         md.contains("* averages only the tasks with results"),
         "{md}"
     );
+    assert!(md.contains("(paper x): the paper's success rate"), "{md}");
     let wide = std::fs::read_to_string(r.join("table.csv")).unwrap();
     assert_eq!(
         wide,

@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use segbench::checkpoint::Checkpoint;
+use segbench::cmd::replay::{replay, ReplayJob, ReplayStart};
 use segbench::cmd::train::{train, TrainJob};
 use segbench_core::rotation::{quat_geodesic_distance, quat_to_rotmat};
 use segbench_core::Action;
@@ -172,6 +173,20 @@ fn delta_actions_convert_to_the_goals_robosuite_set() {
         }
         assert!(success, "replay of seed {seed} did not lift the cube");
     }
+
+    // The replay gate on the file as robomimic wrote it: no demo seeds, so each demo starts
+    // from its first recorded MuJoCo state (robosuite's set_state path) and must still lift
+    // the cube; the start observation matches the file's to f32 rounding.
+    let gate = replay(&ReplayJob {
+        dataset: file.clone(),
+        task: None,
+        max_demos: None,
+        min_success: 1.0,
+    })
+    .unwrap();
+    assert_eq!(gate.start, ReplayStart::State, "{gate:?}");
+    assert!(gate.passed && gate.succeeded == ds.demos.len(), "{gate:?}");
+    assert!(gate.max_start_obs_diff < 1e-4, "{gate:?}");
 
     // `segbench train` reads the file directly and records our task id.
     let out = dir.path().join("model");
