@@ -120,11 +120,21 @@ impl PythonEnv {
         self.steps
     }
 
-    /// Bookkeeping after a reset (seeded or to a state): a failed one leaves no episode.
-    fn started(
+    /// Starts an episode through the handle method `call` makes (a seeded reset or a reset
+    /// to a state; `doing` names it in errors). A failed start leaves no episode.
+    fn start(
         &mut self,
-        result: Result<(Vec<f32>, Vec<f32>), EnvError>,
+        doing: &str,
+        call: impl for<'py> FnOnce(&Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>>,
     ) -> Result<Observation, EnvError> {
+        let id = self.spec.id.clone();
+        let result = Python::attach(|py| {
+            let out = call(self.handle.bind(py)).map_err(|e| py_error(py, &e, &id, doing))?;
+            let (obs, state): (Bound<'_, PyBytes>, Bound<'_, PyBytes>) = out
+                .extract()
+                .map_err(|e| py_error(py, &e, &id, &format!("reading {doing}'s result")))?;
+            Ok::<_, EnvError>((f32s(&obs), f32s(&state)))
+        });
         match result {
             Ok((obs, state)) => {
                 self.sim_state = state;
@@ -153,36 +163,16 @@ impl Env for PythonEnv {
     }
 
     fn reset(&mut self, seed: u64) -> Result<Observation, EnvError> {
-        let id = self.spec.id.clone();
-        let result = Python::attach(|py| {
-            let out = self
-                .handle
-                .bind(py)
-                .call_method1("reset", (seed,))
-                .map_err(|e| py_error(py, &e, &id, &format!("reset(seed={seed})")))?;
-            let (obs, state): (Bound<'_, PyBytes>, Bound<'_, PyBytes>) = out
-                .extract()
-                .map_err(|e| py_error(py, &e, &id, "reading reset's result"))?;
-            Ok::<_, EnvError>((f32s(&obs), f32s(&state)))
-        });
-        self.started(result)
+        self.start(&format!("reset(seed={seed})"), |h| {
+            h.call_method1("reset", (seed,))
+        })
     }
 
     fn reset_to_state(&mut self, seed: u64, state: &[f64]) -> Result<Observation, EnvError> {
-        let id = self.spec.id.clone();
         let bytes: Vec<u8> = state.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let result = Python::attach(|py| {
-            let out = self
-                .handle
-                .bind(py)
-                .call_method1("reset_to_state", (seed, PyBytes::new(py, &bytes)))
-                .map_err(|e| py_error(py, &e, &id, &format!("reset_to_state(seed={seed})")))?;
-            let (obs, state): (Bound<'_, PyBytes>, Bound<'_, PyBytes>) = out
-                .extract()
-                .map_err(|e| py_error(py, &e, &id, "reading reset_to_state's result"))?;
-            Ok::<_, EnvError>((f32s(&obs), f32s(&state)))
-        });
-        self.started(result)
+        self.start(&format!("reset_to_state(seed={seed})"), |h| {
+            h.call_method1("reset_to_state", (seed, PyBytes::new(h.py(), &bytes)))
+        })
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {

@@ -416,11 +416,7 @@ fn resolve_paper(cfg: &SweepConfig, variants: &[Variant]) -> Result<Vec<PaperCel
                             )
                         })?;
                 if !(0.0..=1.0).contains(&success) {
-                    return Err(field_err(
-                        &field,
-                        &success.to_string(),
-                        "a success fraction in [0, 1]",
-                    ));
+                    return Err(field_err(&field, success, "a success fraction in [0, 1]"));
                 }
                 cells.push(PaperCell {
                     variant: label.clone(),

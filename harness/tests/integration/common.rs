@@ -54,6 +54,20 @@ train_sets = {dp}
     )
 }
 
+/// `segbench collect` of `n` reach_target demos into `path` (asserting success).
+pub fn collect_reach(path: &Path, n: &str) {
+    let o = segbench(&[
+        "collect",
+        "--task",
+        "reach_target",
+        "--episodes",
+        n,
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
 /// Runs the `segbench` binary built for these tests.
 pub fn segbench(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_segbench"))

@@ -13,20 +13,11 @@ use segbench::sweep::run::{run_sweep, RunOptions};
 use segbench_core::Action;
 use segbench_data::{Dataset, DatasetWriter};
 
-use crate::common::{files_named, segbench, text, toy_sweep};
+use crate::common::{collect_reach, files_named, segbench, text, toy_sweep};
 
 fn collect(dir: &Path, n: &str) -> PathBuf {
     let path = dir.join("demos.hdf5");
-    let o = segbench(&[
-        "collect",
-        "--task",
-        "reach_target",
-        "--episodes",
-        n,
-        "--out",
-        path.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
+    collect_reach(&path, n);
     path
 }
 

@@ -261,16 +261,7 @@ fn existing_datasets_replace_collection_and_are_keyed_by_content() {
     let dir = tempfile::tempdir().unwrap();
     let collect = |n: &str, name: &str| {
         let path = dir.path().join(name);
-        let o = crate::common::segbench(&[
-            "collect",
-            "--task",
-            "reach_target",
-            "--episodes",
-            n,
-            "--out",
-            path.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", crate::common::text(&o));
+        crate::common::collect_reach(&path, n);
         path
     };
     let four = collect("4", "four.hdf5");

@@ -197,6 +197,19 @@ impl ActConfig {
         c
     }
 
+    /// robosuite at CPU scale (`configs/sweeps/robomimic_mid.toml`), the budget of the
+    /// other policies' `robomimic_mid`: the quick profile at d 128, ff 512, two encoder and
+    /// decoder layers, 6000 steps.
+    pub fn robomimic_mid() -> Self {
+        let mut c = Self::quick();
+        c.net.hidden_dim = 128;
+        c.net.ff_dim = 512;
+        c.net.enc_layers = 2;
+        c.net.dec_layers = 2;
+        c.train_steps = 6000;
+        c
+    }
+
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
         checks::at_least_one(&[
@@ -213,7 +226,11 @@ impl ActConfig {
 
 impl RegistryConfig for ActConfig {
     type Inference = ActInference;
-    const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
+    const PROFILES: &'static [Profile<Self>] = &[
+        ("quick", Self::quick),
+        ("paper", Self::paper),
+        ("robomimic_mid", Self::robomimic_mid),
+    ];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.seed
     }

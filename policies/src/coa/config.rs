@@ -236,6 +236,20 @@ impl CoaConfig {
         c
     }
 
+    /// robosuite at CPU scale (`configs/sweeps/robomimic_mid.toml`), the budget of the
+    /// other policies' `robomimic_mid`: the quick profile at d 128, ff 512, two encoder and
+    /// three decoder layers, batch 64, 6000 steps.
+    pub fn robomimic_mid() -> Self {
+        let mut c = Self::quick();
+        c.net.hidden_dim = 128;
+        c.net.ff_dim = 512;
+        c.net.enc_layers = 2;
+        c.net.dec_layers = 3;
+        c.batch_size = 64;
+        c.train_steps = 6000;
+        c
+    }
+
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
         self.keypose
@@ -261,7 +275,11 @@ impl CoaConfig {
 
 impl RegistryConfig for CoaConfig {
     type Inference = CoaInference;
-    const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
+    const PROFILES: &'static [Profile<Self>] = &[
+        ("quick", Self::quick),
+        ("paper", Self::paper),
+        ("robomimic_mid", Self::robomimic_mid),
+    ];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.seed
     }

@@ -247,6 +247,16 @@ impl DpConfig {
         c
     }
 
+    /// robosuite at CPU scale (`configs/sweeps/robomimic_mid.toml`), the same budget as
+    /// SegDiff's `robomimic_mid`: the quick profile with the mid transformer (d 128, 4
+    /// layers, ff 512) and 6000 steps.
+    pub fn robomimic_mid() -> Self {
+        let mut c = Self::quick();
+        c.net = NetConfig::Transformer(TransformerConfig::mid());
+        c.train_steps = 6000;
+        c
+    }
+
     /// `base` as DP+AWE with the authors' RoboMimic budget (eps 0.005, DP selection).
     pub fn with_awe(base: Self) -> Self {
         DpConfig {
@@ -311,6 +321,11 @@ impl RegistryConfig for DpConfig {
         ("paper_robomimic_awe", || {
             Self::with_awe(Self::paper_robomimic())
         }),
+        ("robomimic_mid", Self::robomimic_mid),
+        (
+            "robomimic_mid_awe",
+            || Self::with_awe(Self::robomimic_mid()),
+        ),
     ];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.train.seed

@@ -94,6 +94,17 @@ impl TransformerConfig {
         }
     }
 
+    /// Between quick and paper (the `robomimic_mid` profiles): d 128, 4 heads, 4 layers,
+    /// ff 512, no dropout.
+    pub fn mid() -> Self {
+        Self {
+            n_emb: 128,
+            n_layer: 4,
+            ff_dim: 512,
+            ..Self::quick()
+        }
+    }
+
     /// Checks the hyperparameters.
     pub fn validate(&self) -> Result<()> {
         if self.n_emb < 4 || self.n_emb % 2 != 0 {

@@ -202,6 +202,21 @@ pub struct SegDiffInference {
     pub keypose_hold: usize,
     /// Gripper tolerance (0..1 units) that ends a keypose hold. Default 0.25.
     pub gripper_tolerance: f32,
+    /// Settled arrival (a departure from the paper, off by default and in the `paper`
+    /// profile): a segment also ends when the command being executed is within `delta_r`
+    /// of the keypose and the end effector has moved less than 1 mm per step for this many
+    /// consecutive steps. Why: an operational-space controller can settle centimetres short
+    /// of its goal (robosuite Can: the scripted demos themselves stop 3.3 cm short of the
+    /// carry keypose, whose command they hold), so the end effector never comes within
+    /// `delta_r` and the segment never ends. 0 (default) keeps the paper's rule only.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub settle_steps: usize,
+}
+
+/// Serde helper: settings whose default is 0 stay out of serialised configs, so adding
+/// one leaves every existing content key unchanged.
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 impl Default for SegDiffInference {
@@ -216,6 +231,7 @@ impl Default for SegDiffInference {
             delta_r: 0.01,
             keypose_hold: 10,
             gripper_tolerance: 0.25,
+            settle_steps: 0,
         }
     }
 }
@@ -345,6 +361,22 @@ impl SegDiffConfig {
         c
     }
 
+    /// robosuite at CPU scale (`configs/sweeps/robomimic_mid.toml`): the quick profile with
+    /// the mid transformer (d 128, 4 layers, ff 512), 6000 steps, and settled arrival
+    /// (`inference.settle_steps = 5`). Measured on robosuite Lift (100 demos, 25 episodes
+    /// per seed, 2 seeds): the quick network at 3000 steps 52 / 48%, at 12000 steps 100 /
+    /// 84%, the mid network at 3000 steps 100 / 96% in about the same time as 12000 quick
+    /// steps. On Can every traced failure hovers 3-4 cm short of the carry keypose, where the
+    /// demos' own arm settles 3.3 cm short of the command it holds: the paper's arrival rule
+    /// never fires; settled arrival took the same Can model from 0% to 56%.
+    pub fn robomimic_mid() -> Self {
+        let mut c = Self::quick();
+        c.net = NetConfig::Transformer(TransformerConfig::mid());
+        c.train_steps = 6000;
+        c.inference.settle_steps = 5;
+        c
+    }
+
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
         checks::at_least_one(&[
@@ -372,7 +404,11 @@ impl SegDiffConfig {
 
 impl RegistryConfig for SegDiffConfig {
     type Inference = SegDiffInference;
-    const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
+    const PROFILES: &'static [Profile<Self>] = &[
+        ("quick", Self::quick),
+        ("paper", Self::paper),
+        ("robomimic_mid", Self::robomimic_mid),
+    ];
     fn seed_mut(&mut self) -> &mut u64 {
         &mut self.train.seed
     }

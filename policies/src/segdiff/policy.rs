@@ -49,6 +49,12 @@ struct Slot {
     queue: VecDeque<Action>,
     /// Keypose being executed after its segment ended.
     hold: Option<Hold>,
+    /// End-effector position at the previous step, and how many consecutive steps it has
+    /// moved less than [`SETTLE_EPS`] (the settled-arrival rule, `settle_steps`).
+    last_eef: Option<[f32; 3]>,
+    still_steps: usize,
+    /// The action executed at the previous step.
+    last_action: Option<Action>,
     telemetry: Telemetry,
 }
 
@@ -60,6 +66,9 @@ impl Slot {
             keypose: None,
             queue: VecDeque::new(),
             hold: None,
+            last_eef: None,
+            still_steps: 0,
+            last_action: None,
             telemetry: Telemetry::default(),
         }
     }
@@ -87,6 +96,31 @@ struct Hold {
 /// A gripper that moved less than this (0..1 units) in a step has settled, e.g. fingers
 /// stopped by a grasped object short of the commanded closure.
 const GRIPPER_SETTLED: f32 = 0.01;
+
+/// An end effector that moved less than this (metres) in a step counts as still (the
+/// settled-arrival rule).
+const SETTLE_EPS: f32 = 0.001;
+
+fn dist3(a: [f32; 3], b: [f32; 3]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// The arrival rule: the end effector within `delta_r` of the keypose (the paper's), or,
+/// with `settle_steps > 0`, the last executed command within `delta_r` of it while the end
+/// effector has been still for `settle_steps` steps (see `SegDiffInference::settle_steps`).
+fn segment_ended(
+    eef: [f32; 3],
+    keypose: [f32; 3],
+    last_command: Option<[f32; 3]>,
+    still_steps: usize,
+    delta_r: f32,
+    settle_steps: usize,
+) -> bool {
+    dist3(eef, keypose) <= delta_r
+        || (settle_steps > 0
+            && still_steps >= settle_steps
+            && last_command.is_some_and(|c| dist3(c, keypose) <= delta_r))
+}
 
 /// The SegDiff policy (implements [`segbench_core::Policy`]).
 #[derive(Debug)]
@@ -188,13 +222,19 @@ impl SegDiffPolicy {
             .map_err(|e| EngineError::invalid("predicted trajectory", e, "decodable actions"))
     }
 
-    /// Has the slot's end effector reached its keypose (segment end)?
+    /// Has the slot's end effector reached its keypose (segment end)? The paper's rule
+    /// (within `delta_r`), or, with `settle_steps`, a settled arm whose command is there.
     fn arrived(&self, slot: &Slot, obs: &[f32]) -> bool {
         let Some(k) = slot.keypose else { return false };
         let p = &obs[self.eef_pos.clone()];
-        let kp = k.pos();
-        let d = ((p[0] - kp[0]).powi(2) + (p[1] - kp[1]).powi(2) + (p[2] - kp[2]).powi(2)).sqrt();
-        d <= self.inference.delta_r
+        segment_ended(
+            [p[0], p[1], p[2]],
+            k.pos(),
+            slot.last_action.map(|a| a.pos()),
+            slot.still_steps,
+            self.inference.delta_r,
+            self.inference.settle_steps,
+        )
     }
 
     /// Has the observed gripper reached the keypose's command, or settled short of it (a
@@ -257,6 +297,14 @@ impl SegDiffPolicy {
             let current = hist
                 .current()
                 .ok_or_else(|| EngineError::invalid("observation history", "empty", "1+ frames"))?;
+            let p = &current.state[self.eef_pos.clone()];
+            let eef = [p[0], p[1], p[2]];
+            let slot = &mut self.slots[i];
+            slot.still_steps = match slot.last_eef {
+                Some(prev) if dist3(prev, eef) < SETTLE_EPS => slot.still_steps + 1,
+                _ => 0,
+            };
+            slot.last_eef = Some(eef);
             if self.slots[i].queue.is_empty() {
                 if let Some(k) = self.keypose_step(i, &current.state) {
                     let slot = &mut self.slots[i];
@@ -439,6 +487,7 @@ impl SegDiffPolicy {
                 .queue
                 .pop_front()
                 .ok_or_else(|| EngineError::invalid("action queue", "empty", "a planned action"))?;
+            slot.last_action = Some(a);
             actions.push(a);
         }
         Ok(actions)
@@ -455,4 +504,29 @@ slot_policy!(
 /// Branch names in table order (for counters).
 pub fn branch_names() -> Vec<&'static str> {
     Branch::ALL.iter().map(|b| b.name()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::segment_ended;
+
+    const K: [f32; 3] = [0.2, 0.4, 1.05];
+    /// 3.3 cm short of the keypose, as robosuite's OSC settles at Can's carry keypose.
+    const SHORT: [f32; 3] = [0.18, 0.38, 1.03];
+
+    #[test]
+    fn the_papers_rule_needs_the_end_effector_within_delta_r() {
+        assert!(segment_ended([0.2, 0.4, 1.045], K, None, 0, 0.01, 0));
+        // A settled arm short of the keypose never arrives under the paper's rule.
+        assert!(!segment_ended(SHORT, K, Some(K), 1000, 0.01, 0));
+    }
+
+    #[test]
+    fn a_settled_arm_arrives_once_its_command_is_at_the_keypose() {
+        assert!(segment_ended(SHORT, K, Some(K), 5, 0.01, 5));
+        // Not yet still long enough, or still but commanded elsewhere (a new segment's start).
+        assert!(!segment_ended(SHORT, K, Some(K), 4, 0.01, 5));
+        assert!(!segment_ended(SHORT, K, Some(SHORT), 50, 0.01, 5));
+        assert!(!segment_ended(SHORT, K, None, 50, 0.01, 5));
+    }
 }
