@@ -8,6 +8,7 @@
 //! observation reading exist once; errors are [`DataError`]s naming the file. The in-memory
 //! types (Action, Observation, ObsLayout) come from `segbench-core`.
 
+pub mod contain;
 pub mod dataset;
 pub mod error;
 mod h5;

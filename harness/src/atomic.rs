@@ -29,6 +29,43 @@ pub fn check_output(path: &Path, what: &str) -> Result<(), HarnessError> {
     })
 }
 
+/// Whether `a` and `b` name the same existing file (same device and inode, so hard links
+/// and `./x` vs `x` count).
+fn same_file(a: &Path, b: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (fs::metadata(a), fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
+/// Refuses an output `path` (given by `flag`) that is one of the command's `inputs` (flag,
+/// path), whatever `--force` says, and an existing one unless `force`; checked before any
+/// compute, so nothing the user had is replaced by accident.
+pub fn check_new_output(
+    path: &Path,
+    flag: &str,
+    inputs: &[(&str, &Path)],
+    force: bool,
+) -> Result<(), HarnessError> {
+    if let Some((input, _)) = inputs.iter().find(|(_, p)| same_file(path, p)) {
+        return Err(HarnessError::Invalid {
+            what: flag.into(),
+            value: format!("{} (it is the command's input {input})", path.display()),
+            accepted: format!("a path other than the {input} file"),
+        });
+    }
+    check_output(path, flag)?;
+    if !force && fs::symlink_metadata(path).is_ok() {
+        return Err(HarnessError::Invalid {
+            what: flag.into(),
+            value: format!("{} (it exists)", path.display()),
+            accepted: "a path that does not exist yet, or --force to replace it".into(),
+        });
+    }
+    Ok(())
+}
+
 /// Writes `bytes` to `path` atomically, creating parent directories.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), HarnessError> {
     let io = |source| HarnessError::Io {
@@ -62,6 +99,29 @@ pub fn write_json_atomic<T: serde::Serialize>(path: &Path, value: &T) -> Result<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inputs_are_never_outputs_and_existing_outputs_need_force() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("demos.hdf5");
+        fs::write(&input, "data").unwrap();
+        let via_dot = dir.path().join(".").join("demos.hdf5");
+        for force in [false, true] {
+            let e = check_new_output(&via_dot, "--out", &[("--demos", &input)], force)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("input --demos"), "{e}");
+        }
+        let out = dir.path().join("eval_info.json");
+        check_new_output(&out, "--out", &[("--demos", &input)], false).unwrap();
+        fs::write(&out, "{}").unwrap();
+        let e = check_new_output(&out, "--out", &[], false)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exists") && e.contains("--force"), "{e}");
+        check_new_output(&out, "--out", &[], true).unwrap();
+        assert_eq!(fs::read_to_string(&out).unwrap(), "{}");
+    }
 
     #[test]
     fn writes_and_leaves_no_temp() {

@@ -15,6 +15,7 @@ pub mod error;
 pub mod limits;
 pub mod machine;
 pub mod progress;
+pub mod publish;
 pub mod regress;
 pub mod report;
 pub mod results;

@@ -63,9 +63,12 @@ enum Cmd {
         /// Number of successful demos to keep.
         #[arg(long, default_value_t = 100)]
         episodes: usize,
-        /// Output HDF5 path.
+        /// Output HDF5 path (a new one: an existing file needs --force).
         #[arg(long)]
         out: PathBuf,
+        /// Replace an existing --out file (it stays as it was unless the collection succeeds).
+        #[arg(long)]
+        force: bool,
     },
     /// Train a policy on demonstrations; writes model.safetensors + sidecar + train_info.json.
     Train {
@@ -139,9 +142,13 @@ enum Cmd {
         /// HTML report").
         #[arg(long, default_value_t = 0)]
         trace: usize,
-        /// Output eval_info.json (default: next to the checkpoint).
+        /// Output eval_info.json (default: next to the checkpoint); an existing file needs
+        /// --force, and an input (the checkpoint, its sidecar, --demos) is never replaced.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Replace an existing eval_info.json.
+        #[arg(long)]
+        force: bool,
         /// The model's training demos (default: the file train_info.json beside the
         /// checkpoint names): SegDiff measures delta at an IS / SS other than the training
         /// one from them, once, and caches it beside the weights.
@@ -272,7 +279,8 @@ fn main() -> Result<()> {
             task,
             episodes,
             out,
-        } => cmd::collect::run(&task, episodes, &out)?,
+            force,
+        } => cmd::collect::run(&task, episodes, &out, force)?,
         Cmd::Train {
             policy,
             task,
@@ -309,6 +317,7 @@ fn main() -> Result<()> {
             n_envs,
             trace,
             out,
+            force,
             demos,
         } => {
             let overrides = cmd::eval::EvalOverrides {
@@ -325,7 +334,7 @@ fn main() -> Result<()> {
                 trace,
                 ..Default::default()
             };
-            cmd::eval::run(checkpoint, task, overrides, rollout, out, demos)?
+            cmd::eval::run(checkpoint, task, overrides, rollout, out, demos, force)?
         }
         Cmd::Sweep(args) => cmd::sweep::run(&args, threads)?,
         Cmd::Table { dir, timing } => cmd::table::run(&dir, timing)?,

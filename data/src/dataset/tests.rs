@@ -368,3 +368,67 @@ fn the_flat_obs_key_holds_the_whole_vector_and_is_ignored_on_read() {
     );
     assert!(w.set_flat_obs_key("").is_err());
 }
+
+/// Byte-level mutation of a dataset segbench wrote, seeded: for each case, 1-8 bytes are
+/// overwritten at random offsets (half of them inside the first 4 KiB, where HDF5 keeps its
+/// superblock and the root group's metadata), or the file is truncated. Every case must end
+/// as a value or an error naming the file, in this process: a mutation that crashes libhdf5
+/// is contained by the checking child (`crate::contain`). `SEGBENCH_FUZZ_CASES` sets the
+/// count (CI: the default; a longer run: `SEGBENCH_FUZZ_CASES=20000 cargo test --release -p
+/// segbench-data -- fuzz`).
+#[test]
+fn fuzzed_datasets_never_crash_the_reader() {
+    let cases: usize = std::env::var("SEGBENCH_FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(400);
+    let dir = tempfile::tempdir().unwrap();
+    let clean = dir.path().join("clean.hdf5");
+    write_dataset(&clean, &env_args(), &layout(), &[demo(0, 5), demo(1, 3)]).unwrap();
+    let bytes = std::fs::read(&clean).unwrap();
+    let path = dir.path().join("mutated.hdf5");
+    // A small deterministic generator (xorshift64*): the cases are the same on every run.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move |n: usize| {
+        state ^= state >> 12;
+        state ^= state << 25;
+        state ^= state >> 27;
+        (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as usize % n.max(1)
+    };
+    let (mut ok, mut errors, mut crashes) = (0, 0, 0);
+    for case in 0..cases {
+        let mut m = bytes.clone();
+        if case % 10 == 9 {
+            m.truncate(next(m.len()));
+        } else {
+            for _ in 0..1 + next(8) {
+                let at = if next(2) == 0 {
+                    next(4096.min(m.len()))
+                } else {
+                    next(m.len())
+                };
+                m[at] = next(256) as u8;
+            }
+        }
+        std::fs::write(&path, &m).unwrap();
+        // The importer's entry point (format detection first) must hold too.
+        if let Err(e) = crate::robomimic::open_any(&path) {
+            assert!(e.to_string().contains("mutated.hdf5"), "case {case}: {e}");
+        }
+        match Dataset::open(&path) {
+            Ok(_) => ok += 1,
+            Err(e) => {
+                let e = e.to_string();
+                assert!(e.contains("mutated.hdf5"), "case {case}: {e}");
+                if e.contains("checking process") {
+                    crashes += 1;
+                } else {
+                    errors += 1;
+                }
+            }
+        }
+    }
+    eprintln!(
+        "{cases} mutated datasets: {ok} read, {errors} errors, {crashes} contained crashes / hangs"
+    );
+}

@@ -30,6 +30,7 @@ use std::path::Path;
 use segbench_core::ObsLayout;
 use serde::{Deserialize, Serialize};
 
+use crate::contain::check_in_child;
 use crate::dataset::read::{demo_dataset, to_observations, DemoSteps};
 use crate::dataset::{Dataset, Demo};
 use crate::error::DataError;
@@ -134,6 +135,11 @@ pub fn task_for_env_name(env_name: &str) -> Result<&'static RobomimicTask, DataE
 /// (8: ours, 7: robomimic's). Anything else counts as segbench's, whose reader then reports
 /// what is wrong with the file.
 pub fn detect_format(path: &Path) -> Result<DatasetFormat, DataError> {
+    check_in_child(path, || detect_format_unchecked(path).is_ok())?;
+    detect_format_unchecked(path)
+}
+
+fn detect_format_unchecked(path: &Path) -> Result<DatasetFormat, DataError> {
     let Ok((_file, data)) = open_data(path) else {
         return Ok(DatasetFormat::Segbench);
     };
@@ -155,10 +161,16 @@ pub fn detect_format(path: &Path) -> Result<DatasetFormat, DataError> {
 /// Opens a demo file of either format: segbench's as it is, robomimic's converted by
 /// [`import`] (its report returned alongside).
 pub fn open_any(path: &Path) -> Result<(Dataset, Option<ImportReport>), DataError> {
-    match detect_format(path)? {
-        DatasetFormat::Segbench => Ok((Dataset::open(path)?, None)),
+    // The whole read, format detection included, is checked in a child first (crate::contain).
+    check_in_child(path, || open_any_unchecked(path).is_ok())?;
+    open_any_unchecked(path)
+}
+
+fn open_any_unchecked(path: &Path) -> Result<(Dataset, Option<ImportReport>), DataError> {
+    match detect_format_unchecked(path)? {
+        DatasetFormat::Segbench => Ok((Dataset::open_unchecked(path)?, None)),
         DatasetFormat::Robomimic => {
-            let (ds, report) = import(path)?;
+            let (ds, report) = import_unchecked(path)?;
             Ok((ds, Some(report)))
         }
     }
@@ -170,6 +182,11 @@ pub fn open_any(path: &Path) -> Result<(Dataset, Option<ImportReport>), DataErro
 /// not JSON, not robosuite's (type 1) or names an unknown task, an unsupported controller,
 /// a missing observation key or one of the wrong width, arrays whose lengths disagree.
 pub fn import(path: &Path) -> Result<(Dataset, ImportReport), DataError> {
+    check_in_child(path, || import_unchecked(path).is_ok())?;
+    import_unchecked(path)
+}
+
+fn import_unchecked(path: &Path) -> Result<(Dataset, ImportReport), DataError> {
     let fail = |message: String| DataError::Import {
         path: path.display().to_string(),
         message,

@@ -20,6 +20,7 @@ use segbench_envs::registry;
 use segbench_envs::task::ROBOMIMIC_GYM_TYPE;
 
 use super::tasks::run_expert_with;
+use crate::atomic::check_new_output;
 use crate::error::HarnessError;
 use crate::limits::{range, MAX_DEMOS};
 use crate::progress;
@@ -128,9 +129,11 @@ pub fn collect(
     })
 }
 
-/// `segbench collect --task T --episodes N --out F`: collects with a progress bar and
-/// prints what it kept.
-pub fn run(task: &str, episodes: usize, out: &Path) -> Result<(), HarnessError> {
+/// `segbench collect --task T --episodes N --out F [--force]`: refuses an existing `F`
+/// unless `force` (before any episode runs), collects with a progress bar and prints what
+/// it kept.
+pub fn run(task: &str, episodes: usize, out: &Path, force: bool) -> Result<(), HarnessError> {
+    check_new_output(out, "--out", &[], force)?;
     let report = collect(task, episodes, out, true)?;
     println!(
         "wrote {} demos ({} attempts, {} failed) of {} to {}",

@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 
 use segbench_core::EpisodeRecord;
 use segbench_envs::registry as envs;
+use segbench_policies::common::checkpoint::sidecar_path;
 
+use crate::atomic::check_new_output;
 use crate::checkpoint::{resolve_checkpoint, Checkpoint, TrainDemos};
 use crate::error::HarnessError;
 use crate::progress;
@@ -168,13 +170,21 @@ pub fn run(
     rollout: RolloutConfig,
     out: Option<PathBuf>,
     demos: Option<PathBuf>,
+    force: bool,
 ) -> Result<(), HarnessError> {
+    let weights = resolve_checkpoint(&checkpoint);
     let out = out.unwrap_or_else(|| {
-        resolve_checkpoint(&checkpoint)
+        weights
             .parent()
             .map(|p| p.join(EVAL_INFO))
             .unwrap_or_else(|| PathBuf::from(EVAL_INFO))
     });
+    let sidecar = sidecar_path(&weights);
+    let mut inputs: Vec<(&str, &Path)> = vec![("--checkpoint", &weights), ("sidecar", &sidecar)];
+    if let Some(d) = &demos {
+        inputs.push(("--demos", d));
+    }
+    check_new_output(&out, "--out", &inputs, force)?;
     let episodes = rollout.episodes;
     let trained_demos = Checkpoint::open(&checkpoint)
         .ok()

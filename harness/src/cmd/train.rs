@@ -5,6 +5,9 @@
 //! per-sample DDIM reconstruction RMSE as CSV (the paper's threshold statistics). The demo
 //! file may be segbench's own or a real robomimic low-dim dataset (7-d OSC_POSE actions),
 //! told apart by the action width and converted on load by [`segbench_data::robomimic`].
+//! The checkpoint directory is staged and published whole ([`crate::publish`]): a kill at
+//! any point leaves `--out` as it was or holding the new checkpoint complete, and an `--out`
+//! holding anything but a checkpoint is refused before any compute.
 //! [`train`] is the library call (sweeps run it); [`run`] is the subcommand around it.
 
 use std::path::{Path, PathBuf};
@@ -16,9 +19,10 @@ use segbench_policies::cond_model::TrainProgress;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
 
-use crate::atomic::write_atomic;
+use crate::atomic::{check_new_output, write_atomic};
 use crate::error::{policy_err, HarnessError};
 use crate::progress;
+use crate::publish::{check_checkpoint_dir, Staging};
 use crate::results::{weights_path, write_result, LossPoint, TrainInfo, TRAIN_INFO};
 
 /// What to train.
@@ -87,6 +91,11 @@ pub fn train(
     progress: &mut dyn FnMut(TrainProgress),
 ) -> Result<TrainInfo, HarnessError> {
     let entry = registry::lookup(&job.policy).map_err(|e| policy_err(&job.policy, e))?;
+    check_checkpoint_dir(&job.out)?;
+    if let Some(csv) = &job.dump_recon {
+        // Replacing an earlier CSV is what sweeps do; replacing the demos never is.
+        check_new_output(csv, "--dump-recon", &[("--demos", &job.demos)], true)?;
+    }
     let (episodes, ds, import) = load_episodes(&job.demos, job.max_demos)?;
     let task = match (dataset_task(&ds), &job.task) {
         (Some(d), Some(t)) if !d.starts_with(t.as_str()) => {
@@ -116,11 +125,10 @@ pub fn train(
         .map_err(|e| policy_err(&job.policy, e))?;
     segbench_policies::api::check_fields(&job.policy, &needs, &ds.layout)
         .map_err(|e| policy_err(&job.policy, e))?;
-    let weights = weights_path(&job.out);
-    std::fs::create_dir_all(&job.out).map_err(|source| HarnessError::Io {
-        path: job.out.display().to_string(),
-        source,
-    })?;
+    // Everything is written into a staging directory and published over `--out` whole at
+    // the end (crate::publish), so a kill leaves the previous checkpoint intact.
+    let staging = Staging::create(&job.out)?;
+    let weights = weights_path(staging.path());
     let device = candle_core::Device::Cpu;
     let req = TrainRequest {
         data: TrainData {
@@ -165,16 +173,36 @@ pub fn train(
         config: out.resolved_config,
         summary: out.summary,
         train_s: t0.elapsed().as_secs_f64(),
-        weights: out.weights.display().to_string(),
+        // Where the weights are once published (the policy wrote them into the staging
+        // directory under the same file name).
+        weights: job
+            .out
+            .join(out.weights.file_name().unwrap_or_default())
+            .display()
+            .to_string(),
         loss_curve,
     };
-    write_result(&job.out.join(TRAIN_INFO), &info)?;
-    if let Some(csv_path) = &job.dump_recon {
-        let mut s = String::from("sample,rmse\n");
-        for (i, r) in &out.recon {
-            s.push_str(&format!("{i},{r}\n"));
-        }
-        write_atomic(csv_path, s.as_bytes())?;
+    write_result(&staging.path().join(TRAIN_INFO), &info)?;
+    // A reconstruction CSV inside `--out` (a sweep's `recon.csv`) is part of the published
+    // directory; one elsewhere is written after it.
+    let recon_csv = job.dump_recon.as_ref().map(|path| {
+        let csv = out
+            .recon
+            .iter()
+            .fold(String::from("sample,rmse\n"), |mut s, (i, r)| {
+                s.push_str(&format!("{i},{r}\n"));
+                s
+            });
+        let inside = path.parent() == Some(job.out.as_path());
+        (path, csv, inside)
+    });
+    if let Some((path, csv, true)) = &recon_csv {
+        let name = path.file_name().unwrap_or_default();
+        write_atomic(&staging.path().join(name), csv.as_bytes())?;
+    }
+    staging.publish()?;
+    if let Some((path, csv, false)) = &recon_csv {
+        write_atomic(path, csv.as_bytes())?;
     }
     Ok(info)
 }

@@ -8,7 +8,9 @@
 mod common;
 
 mod bench_smoke;
+mod crash_safety;
 mod determinism;
+mod fuzz_inputs;
 mod keyposes;
 mod regress;
 mod replay;
