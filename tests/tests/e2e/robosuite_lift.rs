@@ -3,14 +3,15 @@
 //! SegDiff at a small scale through the policy registry, evaluate on held-out seeds
 //! (100000 + i) and require a success rate above a floor.
 //!
-//! Scale: the `quick` profile with 3000 steps and L = 10. Measured with exactly this setup
-//! (20 demos, 20 held-out episodes): 35% with training seed 0 and 45% with seed 1 through the
-//! release CLI, 25% for seed 0 in this test's own (test-profile) build; 2000 steps
-//! gave 20%, and the plain quick profile (1000 steps, L 25) 0 of 20 (its gripper closes above
-//! the cube), a model that has not learned the task. [`FLOOR`] sits above that and well below
-//! the measurements. Cost: about 11 CPU-seconds to collect, 60 to train and 75 to evaluate,
-//! so about 2.5 minutes on an idle core; 9 minutes were measured with 5+ other busy
-//! processes sharing the 2 cores.
+//! Scale: the `robomimic_mid` profile (d 128 transformer, settled arrival) cut to 3000 steps.
+//! Measured with exactly this setup (20 demos, 20 held-out episodes, through the release CLI,
+//! `configs/sweeps/robosuite_lift_ci.toml`, AMD EPYC 2-vCPU, load 2): 100 / 80 / 90% on
+//! training seeds 0 / 1 / 2; at 1500 steps 85 / 75 / 40%, too wide a spread to set a floor
+//! on. The test's earlier setup (the `quick` network, 3000 steps, L 10) measured 35 / 45% on
+//! seeds 0 / 1 and 25% in a test-profile build, its gripper closing above the cube
+//! (results/reference/robomimic_report.md). [`FLOOR`] sits above every measurement of that
+//! old setup and well below the new one. Cost on that machine: about 10 CPU-seconds to
+//! collect, 345-370 to train and 80-145 to evaluate, about 8 minutes on a busy core.
 //!
 //! Run: `cargo test --release -p segbench-tests --features python --test e2e -- robosuite_lift`.
 
@@ -25,11 +26,13 @@ use segbench::rollout::RolloutConfig;
 const DEMOS: usize = 20;
 /// Evaluation episodes, all in one lockstep batch.
 const EPISODES: usize = 20;
-/// Training overrides on top of the quick profile.
-const SETS: &[(&str, &str)] = &[("train_steps", "3000"), ("interp_len", "10")];
-/// Minimum success rate (2 of 20): see the module docs for what was measured. At a true
-/// rate of 35% the chance of falling below it is about 0.2%, at 25% about 2.4%.
-const FLOOR: f64 = 0.1;
+/// The training profile and the overrides on top of it.
+const PROFILE: &str = "robomimic_mid";
+const SETS: &[(&str, &str)] = &[("train_steps", "3000")];
+/// Minimum success rate (10 of 20): see the module docs for what was measured. At a true
+/// rate of 80% the chance of falling below it is about 0.06%, at 70% about 1.7%; the old setup
+/// (25-45%) falls below it with probability 0.59 (at 45%) to 0.99 (at 25%).
+const FLOOR: f64 = 0.5;
 
 #[test]
 fn segdiff_lifts_the_cube_in_robosuite() {
@@ -45,7 +48,7 @@ fn segdiff_lifts_the_cube_in_robosuite() {
         task: Some("robosuite_lift".into()),
         demos,
         max_demos: None,
-        profile: "quick".into(),
+        profile: PROFILE.into(),
         config: None,
         sets: SETS
             .iter()
