@@ -108,6 +108,36 @@ fn mapped_bytes() -> Option<u64> {
     Some(pages * u64::try_from(page).ok()?)
 }
 
+/// The checking child: silences its stderr, caps its address space at `base + extra`, runs
+/// `work` and exits with its outcome; never returns.
+fn child<F: FnOnce() -> bool>(work: F, base: Option<u64>, extra: u64) -> ! {
+    // The parent reports what happened; the child's own messages (an allocator's "memory
+    // allocation of N bytes failed", a panic) would only repeat it.
+    // SAFETY: open / dup2 on valid arguments; a failure leaves stderr as it was.
+    unsafe {
+        let null = libc::open(c"/dev/null".as_ptr(), libc::O_WRONLY);
+        if null >= 0 {
+            libc::dup2(null, 2);
+        }
+    }
+    if let Some(base) = base {
+        let cap = base.saturating_add(extra);
+        let lim = libc::rlimit {
+            rlim_cur: cap as libc::rlim_t,
+            rlim_max: cap as libc::rlim_t,
+        };
+        // SAFETY: plain syscall on a valid struct.
+        unsafe { libc::setrlimit(libc::RLIMIT_AS, &lim) };
+    }
+    let code = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(work)) {
+        Ok(true) => EXIT_CLEAN,
+        Ok(false) => EXIT_ERROR,
+        Err(_) => EXIT_PANIC,
+    };
+    // SAFETY: ends the child at once, as intended.
+    unsafe { libc::_exit(code) }
+}
+
 /// Runs `work` in a forked child limited to `extra` bytes of new address space and
 /// `timeout` of wall time; returns how it ended.
 fn run_in_child<F>(work: F, extra: u64, timeout: Duration) -> std::io::Result<ChildEnd>
@@ -115,39 +145,24 @@ where
     F: FnOnce() -> bool,
 {
     let base = mapped_bytes();
-    // SAFETY: fork is called with the HDF5 lock held (no other thread is in libhdf5); the
-    // child runs only the parse, then `_exit`s without running destructors or atexit
-    // handlers, so it never touches state another parent thread was changing.
-    let pid = hdf5::sync::sync(|| unsafe { libc::fork() });
+    // The fork happens with the HDF5 binding's (reentrant) lock held, so no other thread is
+    // inside libhdf5 at that moment, and the child runs the parse *inside* that critical
+    // section and `_exit`s there: its HDF5 calls re-enter a lock it already owns and it never
+    // releases it. Releasing it in the child would be unsafe: when other parent threads were
+    // queued on the lock at fork time, parking_lot may hand the lock to one of them (threads
+    // that do not exist in the child), and the child's next HDF5 call waits forever.
+    let pid = hdf5::sync::sync(|| {
+        // SAFETY: the child runs only the parse below and `_exit`s without running
+        // destructors or atexit handlers, so it never touches state another parent thread
+        // was changing.
+        let pid = unsafe { libc::fork() };
+        if pid == 0 {
+            child(work, base, extra);
+        }
+        pid
+    });
     if pid < 0 {
         return Err(std::io::Error::last_os_error());
-    }
-    if pid == 0 {
-        // The parent reports what happened; the child's own messages (an allocator's "memory
-        // allocation of N bytes failed", a panic) would only repeat it.
-        // SAFETY: open / dup2 on valid arguments; a failure leaves stderr as it was.
-        unsafe {
-            let null = libc::open(c"/dev/null".as_ptr(), libc::O_WRONLY);
-            if null >= 0 {
-                libc::dup2(null, 2);
-            }
-        }
-        if let Some(base) = base {
-            let cap = base.saturating_add(extra);
-            let lim = libc::rlimit {
-                rlim_cur: cap as libc::rlim_t,
-                rlim_max: cap as libc::rlim_t,
-            };
-            // SAFETY: plain syscall on a valid struct.
-            unsafe { libc::setrlimit(libc::RLIMIT_AS, &lim) };
-        }
-        let code = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(work)) {
-            Ok(true) => EXIT_CLEAN,
-            Ok(false) => EXIT_ERROR,
-            Err(_) => EXIT_PANIC,
-        };
-        // SAFETY: ends the child at once, as intended.
-        unsafe { libc::_exit(code) };
     }
     let t0 = Instant::now();
     let mut status = 0;
@@ -227,6 +242,36 @@ mod tests {
             ChildEnd::TimedOut
         );
         assert!(describe(ChildEnd::Signal(libc::SIGSEGV)).contains("SIGSEGV"));
+    }
+
+    /// Other threads queued on the HDF5 lock at fork time once left the child waiting
+    /// forever for a lock handed to a thread that does not exist in it.
+    #[test]
+    fn forks_while_other_threads_wait_on_the_hdf5_lock_never_hang() {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let threads: Vec<_> = (0..3)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        hdf5::sync::sync(|| std::thread::sleep(Duration::from_micros(300)));
+                    }
+                })
+            })
+            .collect();
+        for i in 0..200 {
+            let end = run_in_child(
+                || hdf5::sync::sync(|| hdf5::sync::sync(|| true)),
+                LIMIT,
+                Duration::from_secs(10),
+            )
+            .unwrap();
+            assert_eq!(end, ChildEnd::Clean, "fork {i}");
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in threads {
+            t.join().unwrap();
+        }
     }
 
     #[test]
