@@ -106,8 +106,9 @@ fn solves_reach(policy: &str, profile: &str, sets: &[(&str, &str)]) {
 /// 3000 steps; 1000 (SegDiff quick's budget, also the CI regression sweep's DP budget) is
 /// enough here.
 const DP_STEPS: &[(&str, &str)] = &[("train_steps", "1000")];
-/// CoA quick trains 1000 steps at ~0.1 s a step; 600 is enough here.
-const COA_STEPS: &[(&str, &str)] = &[("train_steps", "600")];
+/// CoA quick trains 1000 steps at ~0.1 s a step. 600 gave 0.75 (< 0.8) on an AMD EPYC in CI
+/// on 2026-12-22 (it passed on the Intel machine it was sized on), so the profile's 1000.
+const COA_STEPS: &[(&str, &str)] = &[("train_steps", "1000")];
 
 #[test]
 fn quick_dp_solves_reach_target() {
