@@ -4,8 +4,10 @@
 //! types (an 8-d absolute end-effector [`Action`], a flat [`Observation`] with a named
 //! [`ObsLayout`]), the [`Env`] / [`Expert`] traits environments implement, the episode
 //! records the harness stores and the trajectory math SegDiff is built on (keyposes,
-//! segmentation, resampling to a fixed length, RMSE). It does no file I/O: datasets on disk
-//! (HDF5) are `segbench-data`'s, so this crate links no native library.
+//! segmentation, resampling to a fixed length, RMSE). Its only file I/O is the writers' shared
+//! rules ([`files`]: atomic replace; [`temp_names`]: temporaries private to a process, and
+//! the removal of killed writers' ones); datasets on disk (HDF5) are `segbench-data`'s, so
+//! this crate links no native library.
 
 pub mod action;
 pub mod env;
@@ -15,6 +17,7 @@ pub mod obs;
 pub mod policy;
 pub mod record;
 pub mod rotation;
+pub mod temp_names;
 pub mod traj;
 
 pub use action::{Action, ACTION_DIM};

@@ -3,23 +3,38 @@
 //! libhdf5 trusts what it reads: byte-flipped files have made it dereference a wild pointer
 //! while reading a string attribute (SIGSEGV) and made the binding ask for a 49 PB buffer
 //! (abort), each killing the whole process, a sweep worker or a Python interpreter with it.
-//! No error handling in Rust can catch that, so every public reader first parses the file
-//! completely in a forked child (`check_in_child`) under an address-space limit and a
-//! time limit, and the parent reads it only when the child finished cleanly. A child killed
-//! by a signal, over the memory limit or the time limit becomes a [`DataError::Dataset`]
-//! naming the file and what happened; a child that found an ordinary error lets the parent
-//! read the file again to report that error itself. The parent holds the HDF5 binding's
-//! global lock across the fork, so no other thread is inside libhdf5 at that moment and the
-//! child never waits on a lock nobody can release. Cost: the file is parsed twice (a few ms
-//! per MB). `SEGBENCH_HDF5_IN_PROCESS=1` skips the child (for debugging a reader).
+//! No error handling in Rust can catch that, so every public reader parses the file in a
+//! forked child (`parse_contained`) under an address-space limit and a time limit, and the
+//! child hands the finished value (or the reader's error) back through an anonymous memory
+//! file (`crate::transfer`): the parent never runs libhdf5 on those bytes itself, since a
+//! damaged heap does not always crash the child that has it (a parent that re-read such a
+//! file aborted with glibc's "corrupted size vs. prev_size"). A child killed by a signal,
+//! over the memory limit or the time limit becomes a [`DataError::Dataset`] naming the file
+//! and what happened. The parent holds the HDF5 binding's global lock across the fork, so no
+//! other thread is inside libhdf5 at that moment and the child never waits on a lock nobody
+//! can release. A file segbench sealed is checked against its checksum first
+//! (`crate::seal`). Cost: a fork and a copy of the parsed data.
+//! `SEGBENCH_HDF5_IN_PROCESS=1` parses in this process instead (for debugging a reader).
 
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::os::fd::FromRawFd;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 use crate::error::DataError;
+use crate::transfer::{decode, encode, Transfer};
 
-/// How long the checking child may take before it is killed and the file refused.
+/// The longest a checking child may take before it is killed and the file refused.
 pub const CHECK_TIMEOUT: Duration = Duration::from_secs(600);
+
+/// The time limit for a file of `size` bytes: 10 s plus 2 s per MB (a parse runs at tens of
+/// MB/s, so that is a hundredfold margin), at most [`CHECK_TIMEOUT`]. A damaged file that
+/// sends libhdf5 into a loop then costs seconds, not ten minutes.
+pub fn check_timeout(size: u64) -> Duration {
+    let secs = 10u64.saturating_add(size / 500_000);
+    Duration::from_secs(secs).min(CHECK_TIMEOUT)
+}
 
 /// Address space the child may add to what it inherited, on top of 8x the file's size.
 const EXTRA_ADDRESS_SPACE: u64 = 4 << 30;
@@ -30,9 +45,9 @@ pub const IN_PROCESS_ENV: &str = "SEGBENCH_HDF5_IN_PROCESS";
 /// How a checking child ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum ChildEnd {
-    /// The parse succeeded.
+    /// The child sent its result.
     Clean,
-    /// The parse returned an error (the parent reads again to report it).
+    /// The child could not send its result.
     Error,
     /// The parse panicked.
     Panicked,
@@ -44,31 +59,44 @@ enum ChildEnd {
 
 /// Exit codes of the child.
 const EXIT_CLEAN: i32 = 0;
-const EXIT_ERROR: i32 = 3;
+const EXIT_SEND_FAILED: i32 = 3;
 const EXIT_PANIC: i32 = 4;
 
-/// Parses `path` with `parse` in a forked child first (see the module docs). `Ok` when the
-/// child finished cleanly or found an ordinary error (the caller's own read then reports
-/// it); an error naming the file when the child crashed or hung.
-pub(crate) fn check_in_child<F>(path: &Path, parse: F) -> Result<(), DataError>
+/// Verifies `path`'s checksum when it has one, then runs `parse` in a forked child and
+/// returns what it produced, value or error (see the module docs); an error naming the file
+/// when the child crashed, hung or sent nothing readable.
+pub(crate) fn parse_contained<T, F>(path: &Path, parse: F) -> Result<T, DataError>
 where
-    F: FnOnce() -> bool,
+    T: Transfer,
+    F: FnOnce() -> Result<T, DataError>,
 {
+    crate::seal::verify(path)?;
     if std::env::var_os(IN_PROCESS_ENV).is_some_and(|v| v == "1") {
-        return Ok(());
+        return parse();
     }
     let size = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
     let limit = EXTRA_ADDRESS_SPACE.saturating_add(size.saturating_mul(8));
-    match run_in_child(parse, limit, CHECK_TIMEOUT) {
-        Ok(ChildEnd::Clean | ChildEnd::Error) => Ok(()),
-        Ok(end) => Err(DataError::dataset(path, describe(end))),
-        // No child could be started (fork refused): read in this process, as before.
-        Err(_) => Ok(()),
+    let mut parse = Some(parse);
+    let work = || encode(&(parse.take().expect("parsed once"))());
+    let timeout = check_timeout(size);
+    match run_in_child(work, limit, timeout) {
+        Ok((ChildEnd::Clean, bytes)) => decode(&bytes).unwrap_or_else(|| {
+            Err(DataError::dataset(
+                path,
+                "the checking process sent back an unreadable result",
+            ))
+        }),
+        Ok((end, _)) => Err(DataError::dataset(path, describe(end, timeout))),
+        // No child could be started (fork or memfd refused): parse in this process.
+        Err(_) => match parse.take() {
+            Some(p) => p(),
+            None => Err(DataError::dataset(path, "the checking process failed")),
+        },
     }
 }
 
 /// What a crashed or hung checking child says about the file.
-fn describe(end: ChildEnd) -> String {
+fn describe(end: ChildEnd, timeout: Duration) -> String {
     match end {
         ChildEnd::Signal(sig) => format!(
             "reading it crashed the HDF5 library in a checking process (signal {sig}{}); the \
@@ -80,10 +108,11 @@ fn describe(end: ChildEnd) -> String {
         ChildEnd::TimedOut => format!(
             "reading it did not finish within {} s in a checking process; the file is corrupt \
              or far larger than it looks",
-            CHECK_TIMEOUT.as_secs()
+            timeout.as_secs()
         ),
         ChildEnd::Panicked => "reading it panicked in a checking process".into(),
-        ChildEnd::Clean | ChildEnd::Error => unreachable!("not a failure"),
+        ChildEnd::Error => "the checking process could not send back what it read".into(),
+        ChildEnd::Clean => unreachable!("not a failure"),
     }
 }
 
@@ -109,8 +138,8 @@ fn mapped_bytes() -> Option<u64> {
 }
 
 /// The checking child: silences its stderr, caps its address space at `base + extra`, runs
-/// `work` and exits with its outcome; never returns.
-fn child<F: FnOnce() -> bool>(work: F, base: Option<u64>, extra: u64) -> ! {
+/// `work`, writes its bytes to `out` and exits with the outcome; never returns.
+fn child<F: FnOnce() -> Vec<u8>>(work: F, out: &File, base: Option<u64>, extra: u64) -> ! {
     // The parent reports what happened; the child's own messages (an allocator's "memory
     // allocation of N bytes failed", a panic) would only repeat it.
     // SAFETY: open / dup2 on valid arguments; a failure leaves stderr as it was.
@@ -130,21 +159,39 @@ fn child<F: FnOnce() -> bool>(work: F, base: Option<u64>, extra: u64) -> ! {
         unsafe { libc::setrlimit(libc::RLIMIT_AS, &lim) };
     }
     let code = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(work)) {
-        Ok(true) => EXIT_CLEAN,
-        Ok(false) => EXIT_ERROR,
+        Ok(bytes) => {
+            let mut out = out;
+            if out.write_all(&bytes).is_ok() {
+                EXIT_CLEAN
+            } else {
+                EXIT_SEND_FAILED
+            }
+        }
         Err(_) => EXIT_PANIC,
     };
     // SAFETY: ends the child at once, as intended.
     unsafe { libc::_exit(code) }
 }
 
+/// An anonymous in-memory file (`memfd_create`) the child writes its result into.
+fn result_file() -> std::io::Result<File> {
+    // SAFETY: a valid NUL-terminated name; the returned descriptor is owned by the File.
+    let fd = unsafe { libc::memfd_create(c"segbench-contain".as_ptr(), libc::MFD_CLOEXEC) };
+    if fd < 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    // SAFETY: `fd` is a fresh descriptor nothing else owns.
+    Ok(unsafe { File::from_raw_fd(fd) })
+}
+
 /// Runs `work` in a forked child limited to `extra` bytes of new address space and
-/// `timeout` of wall time; returns how it ended.
-fn run_in_child<F>(work: F, extra: u64, timeout: Duration) -> std::io::Result<ChildEnd>
+/// `timeout` of wall time; returns how it ended and the bytes it sent.
+fn run_in_child<F>(work: F, extra: u64, timeout: Duration) -> std::io::Result<(ChildEnd, Vec<u8>)>
 where
-    F: FnOnce() -> bool,
+    F: FnOnce() -> Vec<u8>,
 {
     let base = mapped_bytes();
+    let mut out = result_file()?;
     // The fork happens with the HDF5 binding's (reentrant) lock held, so no other thread is
     // inside libhdf5 at that moment, and the child runs the parse *inside* that critical
     // section and `_exit`s there: its HDF5 calls re-enter a lock it already owns and it never
@@ -157,7 +204,7 @@ where
         // was changing.
         let pid = unsafe { libc::fork() };
         if pid == 0 {
-            child(work, base, extra);
+            child(work, &out, base, extra);
         }
         pid
     });
@@ -185,7 +232,7 @@ where
                 libc::kill(pid, libc::SIGKILL);
                 libc::waitpid(pid, &mut status, 0);
             }
-            return Ok(ChildEnd::TimedOut);
+            return Ok((ChildEnd::TimedOut, Vec::new()));
         }
         let wait = if t0.elapsed() < Duration::from_millis(50) {
             Duration::from_micros(200)
@@ -194,7 +241,7 @@ where
         };
         std::thread::sleep(wait);
     }
-    Ok(if libc::WIFSIGNALED(status) {
+    let end = if libc::WIFSIGNALED(status) {
         ChildEnd::Signal(libc::WTERMSIG(status))
     } else {
         match libc::WEXITSTATUS(status) {
@@ -202,7 +249,13 @@ where
             EXIT_PANIC => ChildEnd::Panicked,
             _ => ChildEnd::Error,
         }
-    })
+    };
+    let mut bytes = Vec::new();
+    if end == ChildEnd::Clean {
+        out.seek(SeekFrom::Start(0))?;
+        out.read_to_end(&mut bytes)?;
+    }
+    Ok((end, bytes))
 }
 
 #[cfg(test)]
@@ -214,13 +267,12 @@ mod tests {
     #[test]
     fn a_crash_or_hang_in_the_child_is_reported_and_the_parent_lives() {
         let secs = Duration::from_secs(30);
-        assert_eq!(run_in_child(|| true, LIMIT, secs).unwrap(), ChildEnd::Clean);
         assert_eq!(
-            run_in_child(|| false, LIMIT, secs).unwrap(),
-            ChildEnd::Error
+            run_in_child(|| vec![7], LIMIT, secs).unwrap(),
+            (ChildEnd::Clean, vec![7])
         );
         assert_eq!(
-            run_in_child(|| panic!("boom"), LIMIT, secs).unwrap(),
+            run_in_child(|| panic!("boom"), LIMIT, secs).unwrap().0,
             ChildEnd::Panicked
         );
         let segv = || {
@@ -228,20 +280,25 @@ mod tests {
             // handler, which only acts on faults).
             // SAFETY: deliberately crashes the child.
             unsafe { std::ptr::null_mut::<u8>().write_volatile(1) };
-            true
+            vec![1]
         };
         assert_eq!(
-            run_in_child(segv, LIMIT, secs).unwrap(),
+            run_in_child(segv, LIMIT, secs).unwrap().0,
             ChildEnd::Signal(libc::SIGSEGV)
         );
         let hang = || loop {
             std::thread::sleep(Duration::from_millis(10));
         };
         assert_eq!(
-            run_in_child(hang, LIMIT, Duration::from_millis(300)).unwrap(),
+            run_in_child(hang, LIMIT, Duration::from_millis(300))
+                .unwrap()
+                .0,
             ChildEnd::TimedOut
         );
-        assert!(describe(ChildEnd::Signal(libc::SIGSEGV)).contains("SIGSEGV"));
+        assert!(describe(ChildEnd::Signal(libc::SIGSEGV), secs).contains("SIGSEGV"));
+        assert_eq!(check_timeout(20_000), Duration::from_secs(10));
+        assert_eq!(check_timeout(18_000_000), Duration::from_secs(46));
+        assert_eq!(check_timeout(u64::MAX), CHECK_TIMEOUT);
     }
 
     /// Other threads queued on the HDF5 lock at fork time once left the child waiting
@@ -261,11 +318,12 @@ mod tests {
             .collect();
         for i in 0..200 {
             let end = run_in_child(
-                || hdf5::sync::sync(|| hdf5::sync::sync(|| true)),
+                || hdf5::sync::sync(|| hdf5::sync::sync(|| vec![1])),
                 LIMIT,
                 Duration::from_secs(10),
             )
-            .unwrap();
+            .unwrap()
+            .0;
             assert_eq!(end, ChildEnd::Clean, "fork {i}");
         }
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -282,12 +340,13 @@ mod tests {
             || {
                 // black_box: the optimiser may not elide the allocation.
                 let v = std::hint::black_box(vec![1u8; std::hint::black_box(64usize << 30)]);
-                v[v.len() - 1] == 1
+                vec![v[v.len() - 1]]
             },
             LIMIT,
             Duration::from_secs(30),
         )
-        .unwrap();
+        .unwrap()
+        .0;
         assert_eq!(end, ChildEnd::Signal(libc::SIGABRT), "{end:?}");
     }
 }

@@ -35,11 +35,13 @@ pub(crate) fn open_unlocked(path: &Path) -> hdf5::Result<hdf5::File> {
         .open(path)
 }
 
-/// Creates (truncates) an HDF5 file without HDF5's file lock (see [`open_unlocked`]); the
-/// caller writes a temporary name unique to its process and renames it when done.
+/// Creates (truncates) an HDF5 file without HDF5's file lock (see [`open_unlocked`]), with
+/// the user block the checksum goes into (`crate::seal`); the caller writes a temporary name
+/// unique to its process and renames it when done.
 pub(crate) fn create_unlocked(path: &Path) -> hdf5::Result<hdf5::File> {
     hdf5::File::with_options()
         .with_fapl(|p| p.file_locking(false))
+        .with_fcpl(|p| p.userblock(crate::seal::USER_BLOCK))
         .create(path)
 }
 

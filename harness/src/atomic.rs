@@ -4,20 +4,9 @@
 //! interrupted run never leaves a half-written file where a finished one is expected.
 
 use std::fs;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::error::HarnessError;
-
-/// The temporary path used while writing `path`.
-pub fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(format!(".tmp{}", std::process::id()));
-    path.with_file_name(name)
-}
 
 /// Refuses an output path a rename must not replace (a symlink, directory or device; see
 /// `segbench_core::files`); `what` names it in the error.
@@ -78,13 +67,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), HarnessError> {
         }
     }
     check_output(path, "output path")?;
-    let tmp = tmp_path(path);
-    {
-        let mut f = fs::File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
-    }
-    fs::rename(&tmp, path).map_err(io)
+    segbench_core::files::write_atomic(path, bytes).map_err(io)
 }
 
 /// Serialises `value` as pretty JSON and writes it atomically.

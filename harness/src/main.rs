@@ -247,6 +247,16 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Check (`--check`) or record the SHA-256 seal in a dataset's user block: readers refuse
+    /// a sealed file whose bytes changed; seal one you edited on purpose with another tool.
+    Seal {
+        /// Dataset files segbench wrote.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Only verify and report; change nothing.
+        #[arg(long)]
+        check: bool,
+    },
     /// Measure performance (benchmarks, not tests): env steps/s, policy training samples/s
     /// and per-control-step latency, against a PyTorch reference when one is installed.
     Bench(segbench::cmd::bench::BenchArgs),
@@ -384,6 +394,7 @@ fn main() -> Result<()> {
             },
             out.as_deref(),
         )?,
+        Cmd::Seal { files, check } => cmd::seal::run(&files, check)?,
         Cmd::Bench(args) => cmd::bench::run(&args, threads)?,
     }
     Ok(())

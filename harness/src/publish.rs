@@ -18,6 +18,8 @@ use std::ffi::OsString;
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use segbench_core::temp_names::process_gone;
+
 use crate::error::{io_err, HarnessError};
 use crate::results::{RECON_CSV, TRAIN_INFO, TRAIN_MARKER, WEIGHTS};
 
@@ -97,16 +99,6 @@ fn sibling(out: &Path, what: &str, pid: u32) -> PathBuf {
     name.push(out.file_name().unwrap_or_default());
     name.push(format!(".{what}-{pid}"));
     out.with_file_name(name)
-}
-
-/// Whether process `pid` is gone (a leftover named after it can be removed).
-fn process_gone(pid: u32) -> bool {
-    let Ok(pid) = libc::pid_t::try_from(pid) else {
-        return false;
-    };
-    // SAFETY: kill with signal 0 sends nothing; it only reports whether the process exists.
-    let rc = unsafe { libc::kill(pid, 0) };
-    rc == -1 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH)
 }
 
 /// The leftovers of killed writers of `out`: `(kind, path)` for every sibling named

@@ -7,7 +7,7 @@ use segbench_core::{Action, ObsLayout, Observation, ACTION_DIM};
 
 use super::layout::infer_layout;
 use super::{Dataset, Demo, LAYOUT_ATTR};
-use crate::contain::check_in_child;
+use crate::contain::parse_contained;
 use crate::error::DataError;
 use crate::h5::{
     demo_names, h5, open_data, read_json_attr, read_masks, read_obs_rows, read_string_attr,
@@ -22,12 +22,12 @@ impl Dataset {
     /// `obs`, `actions`, `rewards` or `dones`, actions not 8 wide, arrays whose lengths
     /// disagree, obs keys that differ between demos, malformed `env_args` or layout JSON.
     ///
-    /// The file is parsed in a child process first (`crate::contain`), so a file that
-    /// crashes libhdf5 is an error naming it, not the end of this process.
+    /// The file is parsed in a child process (`crate::contain`) after its checksum is
+    /// verified (`crate::seal`), so a file that crashes libhdf5 is an error naming it, not
+    /// the end of this process.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, DataError> {
         let path = path.as_ref();
-        check_in_child(path, || read_dataset(path).is_ok())?;
-        Self::open_unchecked(path)
+        parse_contained(path, || Self::open_unchecked(path))
     }
 
     /// [`Dataset::open`] without the child process: for callers that checked the file

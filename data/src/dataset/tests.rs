@@ -135,9 +135,7 @@ fn numeric_demo_order_and_masks() {
 fn writer_rejects_bad_demos_and_cleans_up() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("bad.hdf5");
-    let tmp = dir
-        .path()
-        .join(format!("bad.hdf5.tmp{}", std::process::id()));
+    let tmp = segbench_core::temp_names::private_temp(&path, "tmp");
     {
         let mut w = DatasetWriter::create(&path, &env_args(), &layout()).unwrap();
         assert!(tmp.exists());
@@ -293,6 +291,8 @@ fn forged_layout_attributes_fail_before_allocation() {
             data.delete_attr(super::LAYOUT_ATTR).unwrap();
             crate::h5::write_string_attr(&data, super::LAYOUT_ATTR, forged).unwrap();
         }
+        // An edit on purpose: record the new checksum so the parser meets the forgery.
+        crate::seal::seal(&path).unwrap();
         let e = Dataset::open(&path).unwrap_err().to_string();
         assert!(
             e.contains("segbench_obs_layout") && e.contains("contiguous fields"),
@@ -371,11 +371,13 @@ fn the_flat_obs_key_holds_the_whole_vector_and_is_ignored_on_read() {
 
 /// Byte-level mutation of a dataset segbench wrote, seeded: for each case, 1-8 bytes are
 /// overwritten at random offsets (half of them inside the first 4 KiB, where HDF5 keeps its
-/// superblock and the root group's metadata), or the file is truncated. Every case must end
-/// as a value or an error naming the file, in this process: a mutation that crashes libhdf5
-/// is contained by the checking child (`crate::contain`). `SEGBENCH_FUZZ_CASES` sets the
-/// count (CI: the default; a longer run: `SEGBENCH_FUZZ_CASES=20000 cargo test --release -p
-/// segbench-data -- fuzz`).
+/// superblock and the root group's metadata), or the file is truncated. Odd cases keep the
+/// original seal, which must catch every change before parsing (an error naming the
+/// checksum); even cases get a fresh seal over the mutated bytes, so the parser itself meets
+/// the damage. Every case must end as a value or an error naming the file, in this process: a
+/// mutation that crashes libhdf5 is contained by the checking child (`crate::contain`).
+/// `SEGBENCH_FUZZ_CASES` sets the count (CI: the default; a longer run:
+/// `SEGBENCH_FUZZ_CASES=20000 cargo test --release -p segbench-data -- fuzz`).
 #[test]
 fn fuzzed_datasets_never_crash_the_reader() {
     let cases: usize = std::env::var("SEGBENCH_FUZZ_CASES")
@@ -395,7 +397,8 @@ fn fuzzed_datasets_never_crash_the_reader() {
         state ^= state >> 27;
         (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as usize % n.max(1)
     };
-    let (mut ok, mut errors, mut crashes) = (0, 0, 0);
+    let block = crate::seal::USER_BLOCK as usize;
+    let (mut ok, mut errors, mut crashes, mut caught) = (0, 0, 0, 0);
     for case in 0..cases {
         let mut m = bytes.clone();
         if case % 10 == 9 {
@@ -410,7 +413,25 @@ fn fuzzed_datasets_never_crash_the_reader() {
                 m[at] = next(256) as u8;
             }
         }
+        let resealed = case % 2 == 0 && m.len() > block;
+        if resealed {
+            let header = crate::seal::header_for(&m[block..]);
+            m[..block].copy_from_slice(&header);
+        }
         std::fs::write(&path, &m).unwrap();
+        if !resealed && m != bytes {
+            match Dataset::open(&path) {
+                Err(e) => {
+                    let e = e.to_string();
+                    assert!(e.contains("mutated.hdf5"), "case {case}: {e}");
+                    caught += 1;
+                }
+                // Only a header damaged past recognition reads as an unsealed file, and then
+                // the data after it must be intact.
+                Ok(_) => assert_eq!(m[block..], bytes[block..], "case {case}: uncaught"),
+            }
+            continue;
+        }
         // The importer's entry point (format detection first) must hold too.
         if let Err(e) = crate::robomimic::open_any(&path) {
             assert!(e.to_string().contains("mutated.hdf5"), "case {case}: {e}");
@@ -429,6 +450,11 @@ fn fuzzed_datasets_never_crash_the_reader() {
         }
     }
     eprintln!(
-        "{cases} mutated datasets: {ok} read, {errors} errors, {crashes} contained crashes / hangs"
+        "{cases} mutated datasets: {caught} caught by the seal; resealed: {ok} read, {errors} \
+         errors, {crashes} contained crashes / hangs"
+    );
+    assert!(
+        caught > cases / 3,
+        "the seal caught only {caught} of {cases}"
     );
 }

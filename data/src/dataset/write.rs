@@ -1,5 +1,6 @@
-//! Writing a dataset: [`DatasetWriter`] streams demos to `<path>.tmp<pid>` and renames the file
-//! into place when finished; [`write_dataset`] writes a list of demos in one call with the
+//! Writing a dataset: [`DatasetWriter`] streams demos to `<path>.tmp-<host>-<pid>`, seals it
+//! with a checksum in its user block (`crate::seal`) and renames the file into place when
+//! finished; [`write_dataset`] writes a list of demos in one call with the
 //! default train/valid masks of [`train_valid_split`].
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -13,7 +14,7 @@ use crate::h5::{
     demo_index, write_1d, write_2d, write_i64_attr, write_string_attr, write_strings, MAX_NAME_LEN,
 };
 
-/// Writes demos one at a time to `<path>.tmp<pid>`; [`DatasetWriter::finish`] adds the totals
+/// Writes demos one at a time to `<path>.tmp-<host>-<pid>`; [`DatasetWriter::finish`] adds the totals
 /// and masks and renames the file to `path`. Dropping an unfinished writer deletes the
 /// temporary file.
 #[derive(Debug)]
@@ -56,19 +57,19 @@ impl DatasetWriter {
         };
         args.entry("env_kwargs")
             .or_insert_with(|| serde_json::Value::Object(Default::default()));
-        let mut tmp_name = path
-            .file_name()
-            .ok_or_else(|| cx.err("path has no file name"))?
-            .to_os_string();
-        // Unique to this process: two sweep shards may collect the same dataset at once, and
-        // each must write its own file (the renames then publish identical content).
-        tmp_name.push(format!(".tmp{}", std::process::id()));
-        let tmp_path = path.with_file_name(tmp_name);
+        if path.file_name().is_none() {
+            return Err(cx.err("path has no file name"));
+        }
+        // Unique to this process and host: two sweep shards may collect the same dataset at
+        // once, and each must write its own file (the renames then publish identical content).
+        let tmp_path = segbench_core::temp_names::private_temp(&path, "tmp");
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).map_err(DataError::io(parent))?;
         }
         // Checked before the first demo is written: the finished file is renamed over it.
         segbench_core::files::check_replaceable(&path).map_err(|why| cx.err(why))?;
+        // What writers of this path killed earlier left (they could not clean up).
+        segbench_core::temp_names::remove_dead_temps(&path, "tmp");
         let tcx = Cx(&tmp_path);
         let file = tcx.h5("creating the file", crate::h5::create_unlocked(&tmp_path))?;
         let data = tcx.h5("creating group `data`", file.create_group("data"))?;
@@ -243,10 +244,16 @@ impl DatasetWriter {
             let _ = std::fs::remove_file(&self.tmp_path);
             return Err(tcx.err(format!("closing the file: {e}")));
         }
-        std::fs::File::open(&self.tmp_path)
-            .and_then(|f| f.sync_all())
-            .map_err(DataError::io(&self.tmp_path))?;
-        std::fs::rename(&self.tmp_path, &self.path).map_err(DataError::io(&self.path))?;
+        // The checksum goes into the user block once the file is closed (crate::seal); seal
+        // syncs the file before the rename publishes it.
+        let published = crate::seal::seal(&self.tmp_path).map(drop).and_then(|()| {
+            std::fs::rename(&self.tmp_path, &self.path).map_err(DataError::io(&self.path))
+        });
+        if let Err(e) = published {
+            // A full disk or a failed rename must not leave the temporary file behind.
+            let _ = std::fs::remove_file(&self.tmp_path);
+            return Err(e);
+        }
         Ok(self.path.clone())
     }
 

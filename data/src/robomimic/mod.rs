@@ -30,7 +30,7 @@ use std::path::Path;
 use segbench_core::ObsLayout;
 use serde::{Deserialize, Serialize};
 
-use crate::contain::check_in_child;
+use crate::contain::parse_contained;
 use crate::dataset::read::{demo_dataset, to_observations, DemoSteps};
 use crate::dataset::{Dataset, Demo};
 use crate::error::DataError;
@@ -135,8 +135,7 @@ pub fn task_for_env_name(env_name: &str) -> Result<&'static RobomimicTask, DataE
 /// (8: ours, 7: robomimic's). Anything else counts as segbench's, whose reader then reports
 /// what is wrong with the file.
 pub fn detect_format(path: &Path) -> Result<DatasetFormat, DataError> {
-    check_in_child(path, || detect_format_unchecked(path).is_ok())?;
-    detect_format_unchecked(path)
+    parse_contained(path, || detect_format_unchecked(path))
 }
 
 fn detect_format_unchecked(path: &Path) -> Result<DatasetFormat, DataError> {
@@ -161,9 +160,8 @@ fn detect_format_unchecked(path: &Path) -> Result<DatasetFormat, DataError> {
 /// Opens a demo file of either format: segbench's as it is, robomimic's converted by
 /// [`import`] (its report returned alongside).
 pub fn open_any(path: &Path) -> Result<(Dataset, Option<ImportReport>), DataError> {
-    // The whole read, format detection included, is checked in a child first (crate::contain).
-    check_in_child(path, || open_any_unchecked(path).is_ok())?;
-    open_any_unchecked(path)
+    // The whole read, format detection included, runs in a checking child (crate::contain).
+    parse_contained(path, || open_any_unchecked(path))
 }
 
 fn open_any_unchecked(path: &Path) -> Result<(Dataset, Option<ImportReport>), DataError> {
@@ -182,8 +180,7 @@ fn open_any_unchecked(path: &Path) -> Result<(Dataset, Option<ImportReport>), Da
 /// not JSON, not robosuite's (type 1) or names an unknown task, an unsupported controller,
 /// a missing observation key or one of the wrong width, arrays whose lengths disagree.
 pub fn import(path: &Path) -> Result<(Dataset, ImportReport), DataError> {
-    check_in_child(path, || import_unchecked(path).is_ok())?;
-    import_unchecked(path)
+    parse_contained(path, || import_unchecked(path))
 }
 
 fn import_unchecked(path: &Path) -> Result<(Dataset, ImportReport), DataError> {

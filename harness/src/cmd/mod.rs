@@ -15,6 +15,7 @@ pub mod policies;
 pub mod regress;
 pub mod replay;
 pub mod report;
+pub mod seal;
 pub mod sweep;
 pub mod table;
 pub mod tasks;

@@ -10,8 +10,7 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 
 use super::graph::{CollectNode, EvalNode, JobGraph, TrainNode};
-use super::keys::{canonical_json, short, DEMO_SEED_SCHEME};
-use super::shard::Shard;
+use super::keys::{canonical_json, DEMO_SEED_SCHEME};
 use super::status::{describe_eval, describe_train};
 use crate::atomic::write_atomic;
 use crate::checkpoint::TrainDemos;
@@ -29,12 +28,7 @@ use crate::trace::TRACE_DIR;
 
 /// Collects a dataset under a name private to this process, passes it through the replay
 /// gate (unless `min_success` is 0), then publishes it by rename.
-pub fn run_collect(
-    out: &Path,
-    c: &CollectNode,
-    shard: Shard,
-    min_success: f64,
-) -> Result<(), HarnessError> {
+pub fn run_collect(out: &Path, c: &CollectNode, min_success: f64) -> Result<(), HarnessError> {
     if let Some(src) = &c.source {
         // Only reached when the file went missing after the sweep was expanded.
         return Err(HarnessError::Io {
@@ -45,13 +39,10 @@ pub fn run_collect(
     let final_path = out.join(c.rel_path());
     let dir = final_path.parent().unwrap_or(out).to_path_buf();
     std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
-    let tmp = dir.join(format!(
-        "{}.hdf5.part-s{}of{}-{}",
-        short(&c.key),
-        shard.index,
-        shard.count,
-        std::process::id()
-    ));
+    // Private to this process and host (shards on several nodes may collect the same
+    // dataset at once); what killed collectors of this path left is removed first.
+    segbench_core::temp_names::remove_dead_temps(&final_path, "part");
+    let tmp = segbench_core::temp_names::private_temp(&final_path, "part");
     let collected = collect(&c.task, c.n_demos, &tmp, false).and_then(|r| {
         if min_success > 0.0 {
             gate(&tmp, &final_path, None, min_success)?;

@@ -332,7 +332,7 @@ pub fn run_sweep(
                 let t0 = Instant::now();
                 let desc = describe_collect(c);
                 overall.set_message(format!("{label}: {desc}"));
-                match run_collect(out, c, opts.shard, graph.replay_min_success) {
+                match run_collect(out, c, graph.replay_min_success) {
                     Ok(()) => {
                         let secs = t0.elapsed().as_secs_f64();
                         time_left.record(COLLECT, secs, c.n_demos as f64);

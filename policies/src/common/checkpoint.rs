@@ -12,8 +12,6 @@
 //! shape are errors that name the tensor.
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use candle_core::Tensor;
@@ -72,36 +70,19 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> EngineError + '_ {
     }
 }
 
-/// Writes `bytes` to `path` atomically: temporary file in the same directory, fsync, rename.
+/// Writes `bytes` to `path` atomically (`segbench_core::files::write_atomic`).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| EngineError::Checkpoint {
+    if path.file_name().is_none() {
+        return Err(EngineError::Checkpoint {
             path: path.to_path_buf(),
             message: "path has no file name".to_string(),
-        })?
-        .to_string_lossy()
-        .into_owned();
+        });
+    }
     segbench_core::files::check_replaceable(path).map_err(|message| EngineError::Checkpoint {
         path: path.to_path_buf(),
         message,
     })?;
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    {
-        let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
-        f.write_all(bytes).map_err(io_err(&tmp))?;
-        f.sync_all().map_err(io_err(&tmp))?;
-    }
-    std::fs::rename(&tmp, path).map_err(io_err(path))?;
-    // Persist the rename itself; not every filesystem supports syncing a directory.
-    if let Ok(d) = File::open(&dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+    segbench_core::files::write_atomic(path, bytes).map_err(io_err(path))
 }
 
 /// Saves every parameter of `params` to `weights` and `meta` to its sidecar, atomically.
