@@ -76,6 +76,30 @@ pub fn segbench(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// Runs the `segbench` binary with one resource limit (`RLIMIT_AS` for bounded memory,
+/// `RLIMIT_FSIZE` for a full disk) set to `max` bytes; SIGXFSZ is ignored, so a write past a
+/// file-size limit fails with EFBIG as on a full disk instead of killing the process.
+pub fn segbench_limited(args: &[&str], resource: libc::__rlimit_resource_t, max: u64) -> Output {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_segbench"));
+    cmd.args(args);
+    // SAFETY: between fork and exec only async-signal-safe calls (signal, setrlimit).
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            let lim = libc::rlimit {
+                rlim_cur: max,
+                rlim_max: max,
+            };
+            if libc::setrlimit(resource, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.output().unwrap()
+}
+
 /// A finished process's stdout and stderr, for assertions and failure messages.
 pub fn text(o: &Output) -> String {
     format!(

@@ -11,7 +11,6 @@
 //! write past it fails with EFBIG as on a full disk): each command fails with an error, the
 //! previous output stays as it was and no temporary file is left.
 
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -19,7 +18,7 @@ use std::time::{Duration, Instant};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::common::{collect_reach, eval_results, segbench, text, toy_sweep};
+use crate::common::{collect_reach, eval_results, segbench, segbench_limited, text, toy_sweep};
 
 /// Kill points per command.
 const KILLS: usize = 24;
@@ -396,23 +395,7 @@ fn walk_names(root: &Path) -> Vec<String> {
 /// Runs `segbench args` with files limited to `max_bytes` (a full disk: writes past it fail
 /// with EFBIG); returns the output, which must be a failure.
 fn run_disk_full(args: &[&str], max_bytes: u64) -> String {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_segbench"));
-    cmd.args(args);
-    // SAFETY: between fork and exec only async-signal-safe calls (signal, setrlimit).
-    unsafe {
-        cmd.pre_exec(move || {
-            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
-            let lim = libc::rlimit {
-                rlim_cur: max_bytes,
-                rlim_max: max_bytes,
-            };
-            if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            Ok(())
-        });
-    }
-    let o = cmd.output().unwrap();
+    let o = segbench_limited(args, libc::RLIMIT_FSIZE, max_bytes);
     assert!(!o.status.success(), "{args:?} succeeded on a full disk");
     assert!(
         o.status.code().is_some(),

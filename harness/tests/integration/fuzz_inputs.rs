@@ -9,7 +9,9 @@
 //!   lengthened or shortened), then opened, loaded and asked for one action.
 //!
 //! Each case must end in a value or an error, never a panic (a panic fails the test with the
-//! case). `SEGBENCH_FUZZ_CASES` scales the counts (the default is CI's; a long run:
+//! case). Every tenth case also runs through the binary (`sweep --dry-run`, `eval`) under a
+//! 2 GiB address-space limit: it must exit (no signal, so no abort and no allocation past
+//! the limit), and a failed `eval` must leave no file at its `--out`. `SEGBENCH_FUZZ_CASES` scales the counts (the default is CI's; a long run:
 //! `SEGBENCH_FUZZ_CASES=20000 cargo test --release -p segbench --test integration -- fuzz`).
 
 use std::path::Path;
@@ -22,7 +24,19 @@ use segbench::sweep::config::parse;
 use segbench::sweep::graph::expand;
 use segbench_core::{ObsHistory, Observation};
 
-use crate::common::{collect_reach, segbench, text};
+use crate::common::{collect_reach, segbench, segbench_limited, text};
+
+/// The address space a fuzzed command may use (a real run needs under 1 GiB).
+const FUZZ_AS: u64 = 2 << 30;
+
+/// Asserts a bounded run ended by exiting, not by a signal.
+fn assert_exited(o: &std::process::Output, what: &str) {
+    assert!(
+        o.status.code().is_some(),
+        "{what}: killed by a signal: {}",
+        text(o)
+    );
+}
 
 fn cases(default: usize) -> usize {
     std::env::var("SEGBENCH_FUZZ_CASES")
@@ -186,7 +200,10 @@ fn fuzzed_sweep_files_parse_or_fail_never_panic() {
     assert!(files.len() >= 10, "{files:?}");
     let per_file = cases(40);
     let mut rng = ChaCha8Rng::seed_from_u64(2026);
-    let (mut ok, mut errors) = (0usize, 0usize);
+    let (mut ok, mut errors, mut bounded) = (0usize, 0usize, 0usize);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("fuzz.toml");
+    let out = dir.path().join("out");
     for file in &files {
         let original = std::fs::read_to_string(file).unwrap();
         for case in 0..per_file {
@@ -202,10 +219,26 @@ fn fuzzed_sweep_files_parse_or_fail_never_panic() {
                 Ok(Err(_)) => errors += 1,
                 Err(_) => panic!("{} case {case} panicked on:\n{text}", file.display()),
             }
+            if case % 10 == 0 {
+                std::fs::write(&cfg, &text).unwrap();
+                let args = [
+                    "sweep",
+                    cfg.to_str().unwrap(),
+                    "--out",
+                    out.to_str().unwrap(),
+                    "--dry-run",
+                ];
+                let o = segbench_limited(&args, libc::RLIMIT_AS, FUZZ_AS);
+                let what = format!("{} case {case}", file.display());
+                assert_exited(&o, &what);
+                assert!(!out.exists(), "{what}: --dry-run wrote {}", out.display());
+                bounded += 1;
+            }
         }
     }
     eprintln!(
-        "{} mutated sweep files: {ok} expanded, {errors} errors",
+        "{} mutated sweep files: {ok} expanded, {errors} errors; {bounded} also run as \
+         `sweep --dry-run` under a 2 GiB limit",
         files.len() * per_file
     );
     assert!(
@@ -247,10 +280,17 @@ fn fuzzed_checkpoint_sidecars_load_or_fail_never_panic() {
         let o = segbench(&args);
         assert!(o.status.success(), "{}", text(&o));
         let sidecar = out.join("model.json");
-        let original: serde_json::Value =
+        let mut original: serde_json::Value =
             serde_json::from_slice(&std::fs::read(&sidecar).unwrap()).unwrap();
+        // Without its checksum the sidecar is read unchecked, so the mutations reach the
+        // parser and the loader (with it, every mutation is caught before parsing).
+        original
+            .as_object_mut()
+            .unwrap()
+            .remove(segbench_policies::common::checkpoint::SIDECAR_SHA_FIELD);
         let dim = Checkpoint::open(&out).unwrap().meta.obs_layout.dim();
-        let (mut loaded, mut errors) = (0usize, 0usize);
+        let (mut loaded, mut errors, mut bounded) = (0usize, 0usize, 0usize);
+        let eval_out = dir.path().join(format!("{policy}_eval.json"));
         for case in 0..per_policy {
             let mut doc = original.clone();
             for _ in 0..rng.random_range(1..=3) {
@@ -277,9 +317,32 @@ fn fuzzed_checkpoint_sidecars_load_or_fail_never_panic() {
                     serde_json::to_string_pretty(&doc).unwrap()
                 ),
             }
+            if case % 10 == 0 {
+                let args = [
+                    "eval",
+                    "--checkpoint",
+                    out.to_str().unwrap(),
+                    "--episodes",
+                    "2",
+                    "--n-envs",
+                    "2",
+                    "--out",
+                    eval_out.to_str().unwrap(),
+                ];
+                let o = segbench_limited(&args, libc::RLIMIT_AS, FUZZ_AS);
+                let what = format!("{policy} case {case}");
+                assert_exited(&o, &what);
+                if o.status.success() {
+                    std::fs::remove_file(&eval_out).unwrap();
+                } else {
+                    assert!(!eval_out.exists(), "{what}: a failed eval left its --out");
+                }
+                bounded += 1;
+            }
         }
         eprintln!(
-            "{per_policy} mutated {policy} sidecars: {loaded} loaded and acted, {errors} errors"
+            "{per_policy} mutated {policy} sidecars: {loaded} loaded and acted, {errors} errors; \
+             {bounded} also run as `eval` under a 2 GiB limit"
         );
         assert!(errors > 0, "no {policy} mutation was rejected");
     }

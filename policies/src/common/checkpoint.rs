@@ -6,7 +6,10 @@
 //! caller metadata (policy type, resolved config, normalizer, statistics, dataset hash).
 //! Each file is written to a temporary name in the same directory, synced and renamed, so
 //! a crash never leaves a half-written file under the final name; a crash between the two
-//! renames leaves a pair whose hashes disagree, which [`load_checkpoint`] reports.
+//! renames leaves a pair whose hashes disagree, which [`load_checkpoint`] reports. The
+//! sidecar carries its own SHA-256 as its last field (`sidecar_sha256`, over the file's
+//! text without that field), checked before the JSON is parsed, so a flipped digit in a
+//! normaliser statistic is an error rather than a quietly different policy.
 //! Loading validates everything before touching the model: missing files,
 //! truncated/corrupt safetensors, and tensors missing, unexpected, of the wrong dtype or
 //! shape are errors that name the tensor.
@@ -43,6 +46,57 @@ pub struct CheckpointSidecar<M> {
     pub framework: BTreeMap<String, String>,
     /// Caller metadata.
     pub meta: M,
+}
+
+/// The sidecar's self-checksum field, always written last.
+pub const SIDECAR_SHA_FIELD: &str = "sidecar_sha256";
+
+/// Appends the self-checksum to pretty JSON text `t` (which ends in `\n}`): the SHA-256 of
+/// `t` as a last field.
+fn seal_sidecar(t: &[u8]) -> Vec<u8> {
+    let body = t.strip_suffix(b"\n}").unwrap_or(t);
+    let sha = hex::encode(Sha256::digest(t));
+    let mut out = body.to_vec();
+    out.extend_from_slice(format!(",\n  \"{SIDECAR_SHA_FIELD}\": \"{sha}\"\n}}").as_bytes());
+    out
+}
+
+/// The text [`seal_sidecar`] sealed, verified: `Ok(Some(text))` for a sealed sidecar whose
+/// digest matches, `Ok(None)` for one without the field (older checkpoints), an error
+/// message otherwise.
+fn unseal_sidecar(b: &[u8]) -> std::result::Result<Option<Vec<u8>>, String> {
+    let head = format!(",\n  \"{SIDECAR_SHA_FIELD}\": \"");
+    let tail = b"\"\n}";
+    let suffix_len = head.len() + 64 + tail.len();
+    let sealed = b.len() >= suffix_len && {
+        let s = &b[b.len() - suffix_len..];
+        s.starts_with(head.as_bytes()) && s.ends_with(tail)
+    };
+    if !sealed {
+        let mentions = b
+            .windows(SIDECAR_SHA_FIELD.len())
+            .any(|w| w == SIDECAR_SHA_FIELD.as_bytes());
+        return if mentions {
+            Err(format!(
+                "its `{SIDECAR_SHA_FIELD}` checksum is not where segbench wrote it (the file was \
+                 edited or reformatted); to accept an intended edit, remove that field"
+            ))
+        } else {
+            Ok(None)
+        };
+    }
+    let cut = b.len() - suffix_len;
+    let want = String::from_utf8_lossy(&b[cut + head.len()..cut + head.len() + 64]).into_owned();
+    let mut text = b[..cut].to_vec();
+    text.extend_from_slice(b"\n}");
+    let got = hex::encode(Sha256::digest(&text));
+    if got != want {
+        return Err(format!(
+            "SHA-256 {got} differs from its recorded {want} (corrupt, or edited; to accept an \
+             intended edit, remove the `{SIDECAR_SHA_FIELD}` field)"
+        ));
+    }
+    Ok(Some(text))
 }
 
 /// The sidecar path of a weights path: same directory and stem, extension `json`.
@@ -130,7 +184,7 @@ pub fn save_checkpoint<M: Serialize>(weights: &Path, params: &ParamStore, meta: 
         source,
     })?;
     write_atomic(weights, &file)?;
-    write_atomic(&side, &json)
+    write_atomic(&side, &seal_sidecar(&json))
 }
 
 fn read_file(path: &Path, what: &str) -> Result<Vec<u8>> {
@@ -153,6 +207,16 @@ fn read_file(path: &Path, what: &str) -> Result<Vec<u8>> {
 pub fn read_checkpoint_meta<M: DeserializeOwned>(weights: &Path) -> Result<CheckpointSidecar<M>> {
     let side = sidecar_path(weights);
     let bytes = read_file(&side, "sidecar")?;
+    let bytes = match unseal_sidecar(&bytes) {
+        Ok(Some(text)) => text,
+        Ok(None) => bytes,
+        Err(message) => {
+            return Err(EngineError::Checkpoint {
+                path: side,
+                message,
+            })
+        }
+    };
     let sidecar: CheckpointSidecar<M> =
         serde_json::from_slice(&bytes).map_err(|source| EngineError::Json {
             path: side.clone(),
@@ -314,6 +378,43 @@ mod tests {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         assert_eq!(names.len(), 2, "{names:?}");
+    }
+
+    #[test]
+    fn the_sidecar_checks_its_own_checksum_before_parsing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("model.safetensors");
+        save_checkpoint(
+            &path,
+            &store(1, 3),
+            &serde_json::json!({"policy": "t", "x": 0.25}),
+        )
+        .unwrap();
+        let side = sidecar_path(&path);
+        let text = std::fs::read_to_string(&side).unwrap();
+        assert!(text.trim_end().ends_with('}'), "{text}");
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v[SIDECAR_SHA_FIELD].as_str().unwrap().len(), 64);
+        // A flipped digit in the metadata is caught, naming the file.
+        std::fs::write(&side, text.replace("0.25", "0.26")).unwrap();
+        let e = read_checkpoint_meta::<serde_json::Value>(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("model.json") && e.contains("differs"), "{e}");
+        // Reformatted with the field kept: refused, saying how to accept an edit.
+        let mut edited = v.clone();
+        edited["meta"]["x"] = serde_json::json!(0.5);
+        std::fs::write(&side, edited.to_string()).unwrap();
+        let e = read_checkpoint_meta::<serde_json::Value>(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("remove that field"), "{e}");
+        // Without the field (an accepted edit, or an older checkpoint) it loads.
+        edited.as_object_mut().unwrap().remove(SIDECAR_SHA_FIELD);
+        std::fs::write(&side, edited.to_string()).unwrap();
+        let m = read_checkpoint_meta::<serde_json::Value>(&path).unwrap();
+        assert_eq!(m.meta["x"], 0.5);
+        load_checkpoint(&path, &store(2, 3)).unwrap();
     }
 
     #[test]

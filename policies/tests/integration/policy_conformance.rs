@@ -374,6 +374,10 @@ fn a_normaliser_narrower_than_the_model_fails_to_load() {
         if shorten_obs_norm(&mut side) == 0 {
             continue; // a policy without an observation normaliser
         }
+        // An edit on purpose: without its checksum field the sidecar is read unchecked.
+        side.as_object_mut()
+            .unwrap()
+            .remove(segbench_policies::common::checkpoint::SIDECAR_SHA_FIELD);
         std::fs::write(copy.with_extension("json"), side.to_string()).unwrap();
         let err = match registry::load_checkpoint_policy(&copy, &[], &Device::Cpu) {
             Ok(_) => panic!("`{name}`: a 1-wide obs_norm loaded"),
