@@ -85,6 +85,22 @@ fn leftovers(dir: &Path, prefix: &str) -> Vec<String> {
         .collect()
 }
 
+/// `collect` of 6 reach_target demos into `out`.
+fn collect_args(out: &Path) -> Vec<String> {
+    [
+        "collect",
+        "--task",
+        "reach_target",
+        "--episodes",
+        "6",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([out.display().to_string()])
+    .collect()
+}
+
 fn train_args<'a>(demos: &'a str, out: &'a str, seed: &'a str) -> Vec<&'a str> {
     vec![
         "train",
@@ -160,20 +176,7 @@ fn collect_killed_anywhere_leaves_no_file_or_a_whole_one() {
     let dir = tempfile::tempdir().unwrap();
     let reference = dir.path().join("reference.hdf5");
     let path = dir.path().join("demos.hdf5");
-    let args = |p: &Path| -> Vec<String> {
-        [
-            "collect",
-            "--task",
-            "reach_target",
-            "--episodes",
-            "6",
-            "--out",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .chain([p.display().to_string()])
-        .collect()
-    };
+    let args = collect_args;
     let run = |p: &PathBuf, after: Option<Duration>| {
         let a = args(p);
         let a: Vec<&str> = a.iter().map(String::as_str).collect();
@@ -414,18 +417,9 @@ fn a_full_disk_fails_the_command_and_keeps_the_previous_output() {
     let whole = root.join("whole.hdf5");
     collect_reach(&whole, "6");
     let size = std::fs::metadata(&whole).unwrap().len();
-    let msg = run_disk_full(
-        &[
-            "collect",
-            "--task",
-            "reach_target",
-            "--episodes",
-            "6",
-            "--out",
-            demos.to_str().unwrap(),
-        ],
-        size / 2,
-    );
+    let args = collect_args(&demos);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let msg = run_disk_full(&args, size / 2);
     assert!(msg.contains("demos.hdf5"), "{msg}");
     assert!(!demos.exists());
     assert_eq!(leftovers(root, "demos.hdf5."), Vec::<String>::new());
