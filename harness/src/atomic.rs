@@ -45,6 +45,7 @@ pub fn check_new_output(
         });
     }
     check_output(path, flag)?;
+    check_writable(path, flag)?;
     if !force && fs::symlink_metadata(path).is_ok() {
         return Err(HarnessError::Invalid {
             what: flag.into(),
@@ -53,6 +54,42 @@ pub fn check_new_output(
         });
     }
     Ok(())
+}
+
+/// Checks, before any compute, that a file can be created beside `path`: in its directory,
+/// or, when that does not exist yet, in the nearest ancestor that does (the writer creates
+/// the rest). Probes with a private temporary file that is removed at once; an error names
+/// `flag`, the path and the reason (read-only filesystem, no such directory, permissions).
+pub fn check_writable(path: &Path, flag: &str) -> Result<(), HarnessError> {
+    let mut dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => Path::new(".").to_path_buf(),
+    };
+    while fs::symlink_metadata(&dir).is_err() {
+        match dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => dir = p.to_path_buf(),
+            _ => {
+                dir = Path::new(".").to_path_buf();
+                break;
+            }
+        }
+    }
+    let probe = segbench_core::temp_names::private_temp(&dir.join(".segbench-probe"), "tmp");
+    match fs::File::create(&probe) {
+        Ok(_) => {
+            let _ = fs::remove_file(&probe);
+            Ok(())
+        }
+        Err(e) => Err(HarnessError::Invalid {
+            what: flag.into(),
+            value: format!(
+                "{} (cannot create a file in {}: {e})",
+                path.display(),
+                dir.display()
+            ),
+            accepted: "a path in a writable directory".into(),
+        }),
+    }
 }
 
 /// Writes `bytes` to `path` atomically, creating parent directories.
@@ -103,6 +140,13 @@ mod tests {
             .to_string();
         assert!(e.contains("exists") && e.contains("--force"), "{e}");
         check_new_output(&out, "--out", &[], true).unwrap();
+        // Writability is checked before any compute, through missing parents too.
+        check_writable(&dir.path().join("a/b/c.json"), "--out").unwrap();
+        let e = check_writable(Path::new("/proc/no/such.json"), "--out")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--out") && e.contains("cannot create"), "{e}");
+        assert!(!dir.path().join("a").exists());
         assert_eq!(fs::read_to_string(&out).unwrap(), "{}");
     }
 
