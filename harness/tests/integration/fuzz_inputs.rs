@@ -9,8 +9,9 @@
 //!   lengthened or shortened), then opened, loaded and asked for one action.
 //!
 //! Each case must end in a value or an error, never a panic (a panic fails the test with the
-//! case). Every tenth case also runs through the binary (`sweep --dry-run`, `eval`) under a
-//! 2 GiB address-space limit: it must exit (no signal, so no abort and no allocation past
+//! case). Every tenth case also runs through the binary (`sweep --dry-run`, `eval`) under an
+//! 8 GiB address-space limit (a robosuite sweep's dry run embeds Python and MuJoCo, which
+//! need 2-4 GiB of address space): it must exit (no signal, so no abort and no allocation past
 //! the limit), and a failed `eval` must leave no file at its `--out`. `SEGBENCH_FUZZ_CASES` scales the counts (the default is CI's; a long run:
 //! `SEGBENCH_FUZZ_CASES=20000 cargo test --release -p segbench --test integration -- fuzz`).
 
@@ -26,8 +27,9 @@ use segbench_core::{ObsHistory, Observation};
 
 use crate::common::{collect_reach, segbench, segbench_limited, text};
 
-/// The address space a fuzzed command may use (a real run needs under 1 GiB).
-const FUZZ_AS: u64 = 2 << 30;
+/// The address space a fuzzed command may use: a native run needs under 1 GiB, a dry run of
+/// a robosuite sweep with the Python bridge aborts at 2 GiB and passes at 4 (measured).
+const FUZZ_AS: u64 = 8 << 30;
 
 /// Asserts a bounded run ended by exiting, not by a signal.
 fn assert_exited(o: &std::process::Output, what: &str) {
@@ -238,7 +240,7 @@ fn fuzzed_sweep_files_parse_or_fail_never_panic() {
     }
     eprintln!(
         "{} mutated sweep files: {ok} expanded, {errors} errors; {bounded} also run as \
-         `sweep --dry-run` under a 2 GiB limit",
+         `sweep --dry-run` under an 8 GiB limit",
         files.len() * per_file
     );
     assert!(
@@ -342,7 +344,7 @@ fn fuzzed_checkpoint_sidecars_load_or_fail_never_panic() {
         }
         eprintln!(
             "{per_policy} mutated {policy} sidecars: {loaded} loaded and acted, {errors} errors; \
-             {bounded} also run as `eval` under a 2 GiB limit"
+             {bounded} also run as `eval` under an 8 GiB limit"
         );
         assert!(errors > 0, "no {policy} mutation was rejected");
     }
