@@ -15,6 +15,8 @@ use candle_core::{
 };
 
 use crate::common::error::Result;
+use crate::nets::simd::{self, avx2_dispatch};
+use crate::nets::vexp;
 
 const INV_SQRT_2PI: f32 = 0.398_942_3;
 
@@ -105,8 +107,7 @@ impl<A: Activation> CustomOp1 for Act<A> {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let x = slice(s, l, self.name())?;
-        let y = x.iter().map(|&v| A::value(v)).collect();
-        Ok((CpuStorage::F32(y), l.shape().clone()))
+        Ok((CpuStorage::F32(act_forward::<A>(x)), l.shape().clone()))
     }
     fn bwd(
         &self,
@@ -133,12 +134,31 @@ impl<A: Activation> CustomOp2 for ActGrad<A> {
         same_shape(l1, l2, self.name())?;
         let x = slice(s1, l1, self.name())?;
         let g = slice(s2, l2, self.name())?;
-        let out = x
-            .iter()
-            .zip(g)
-            .map(|(&v, &gv)| gv * A::derivative(v))
-            .collect();
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+        Ok((CpuStorage::F32(act_backward::<A>(x, g)), l1.shape().clone()))
+    }
+}
+
+avx2_dispatch! {
+    /// `f(x)` element-wise.
+    fn act_forward<A: Activation>(x: &[f32]) -> Vec<f32> {
+        // Index loops into a filled buffer, not `collect`: `collect` runs in a separate
+        // generic function that is neither inlined here nor vectorised (perf, session 13).
+        let mut y = vec![0f32; x.len()];
+        for (yi, &v) in y.iter_mut().zip(x) {
+            *yi = A::value(v);
+        }
+        y
+    }
+}
+
+avx2_dispatch! {
+    /// `g * f'(x)` element-wise.
+    fn act_backward<A: Activation>(x: &[f32], g: &[f32]) -> Vec<f32> {
+        let mut y = vec![0f32; x.len()];
+        for ((yi, &v), &gv) in y.iter_mut().zip(x).zip(g) {
+            *yi = gv * A::derivative(v);
+        }
+        y
     }
 }
 
@@ -154,7 +174,9 @@ impl Activation for Gelu {
     }
     #[inline(always)]
     fn derivative(x: f32) -> f32 {
-        cdf(x) + x * (-0.5 * x * x).exp() * INV_SQRT_2PI
+        // x phi(x) is below 1e-80 past |x| = 20; the clamp keeps x^2 finite (NaN passes).
+        let xg = x.clamp(-20.0, 20.0);
+        cdf(x) + xg * vexp::exp(-0.5 * xg * xg) * INV_SQRT_2PI
     }
 }
 
@@ -167,13 +189,20 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// `tanh(softplus(x))` and `sigmoid(x)` from one exponential: with `e = e^x` and
+/// `n = e (e + 2) = (1 + e)^2 - 1`, `tanh(ln(1 + e)) = n / (n + 2)`. The exponent is capped
+/// at 20, where the tanh is 1 in f32 (and `n` stays finite); a NaN stays NaN.
 #[inline(always)]
-fn softplus(x: f32) -> f32 {
-    // Stable: max(x, 0) + ln(1 + e^-|x|).
-    x.max(0.0) + (-x.abs()).exp().ln_1p()
+fn mish_parts(x: f32) -> (f32, f32, f32) {
+    let e = vexp::exp(if x > 20.0 { 20.0 } else { x });
+    let n = e * (e + 2.0);
+    let t = n / (n + 2.0);
+    // 1 - t^2 = 4 (n + 1) / (n + 2)^2, without the cancellation of 1 - t * t near t = 1.
+    let one_minus_t2 = 4.0 * (n + 1.0) / ((n + 2.0) * (n + 2.0));
+    (t, one_minus_t2, e / (1.0 + e))
 }
 
-/// Mish, `x * tanh(softplus(x))`.
+/// Mish, `x * tanh(softplus(x))`, as one exponential per element ([`mish_parts`]).
 struct Mish;
 
 impl Activation for Mish {
@@ -181,14 +210,16 @@ impl Activation for Mish {
     const GRAD_NAME: &'static str = "segbench-mish-grad";
     #[inline(always)]
     fn value(x: f32) -> f32 {
-        x * softplus(x).tanh()
+        // Below -100 the value is ~-1e-42; clamping keeps x * t from reaching x * 1e-38.
+        let (t, _, _) = mish_parts(x);
+        (if x < -100.0 { -100.0 } else { x }) * t
     }
     #[inline(always)]
     fn derivative(x: f32) -> f32 {
-        // d/dx x tanh(sp(x)) = tanh(sp) + x (1 - tanh(sp)^2) sigmoid(x)
-        let t = softplus(x).tanh();
-        let sig = 1.0 / (1.0 + (-x).exp());
-        t + x * (1.0 - t * t) * sig
+        // d/dx x tanh(sp(x)) = tanh(sp) + x (1 - tanh(sp)^2) sigmoid(x); the second term is
+        // below 1e-15 outside [-100, 20], where the clamp keeps it from growing with x.
+        let (t, one_minus_t2, sig) = mish_parts(x);
+        t + x.clamp(-100.0, 20.0) * one_minus_t2 * sig
     }
 }
 
@@ -207,6 +238,19 @@ pub fn mish(x: &Tensor) -> Result<Tensor> {
 
 struct AddBias;
 struct SumRows;
+
+avx2_dispatch! {
+    /// `x + b` with `b` added to every row of `x` (rows of `b.len()`).
+    fn add_rows(x: &[f32], b: &[f32]) -> Vec<f32> {
+        let mut y = vec![0f32; x.len()];
+        for (yrow, row) in y.chunks_exact_mut(b.len()).zip(x.chunks_exact(b.len())) {
+            for ((yi, a), c) in yrow.iter_mut().zip(row).zip(b) {
+                *yi = a + c;
+            }
+        }
+        y
+    }
+}
 
 impl CustomOp2 for AddBias {
     fn name(&self) -> &'static str {
@@ -229,11 +273,7 @@ impl CustomOp2 for AddBias {
         }
         let x = slice(s1, l1, self.name())?;
         let b = slice(s2, l2, self.name())?;
-        let mut y = Vec::with_capacity(x.len());
-        for row in x.chunks_exact(n) {
-            y.extend(row.iter().zip(b).map(|(a, c)| a + c));
-        }
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
+        Ok((CpuStorage::F32(add_rows(x, b)), l1.shape().clone()))
     }
     fn bwd(
         &self,
@@ -485,9 +525,61 @@ struct LnGradWb {
 #[inline(always)]
 fn row_stats(row: &[f32], eps: f32) -> (f32, f32) {
     let d = row.len() as f32;
-    let mean = row.iter().sum::<f32>() / d;
-    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d;
+    let mean = simd::sum_map(row, |v| v) / d;
+    let var = simd::sum_map(row, |v| (v - mean) * (v - mean)) / d;
     (mean, 1.0 / (var + eps).sqrt())
+}
+
+avx2_dispatch! {
+    /// Layer norm of the rows of `x` (rows of `w.len()`), scaled by `w` and shifted by `b`.
+    fn ln_forward(x: &[f32], w: &[f32], b: &[f32], eps: f32) -> Vec<f32> {
+        let mut y = vec![0f32; x.len()];
+        for (yrow, row) in y.chunks_exact_mut(w.len()).zip(x.chunks_exact(w.len())) {
+            let (mean, rstd) = row_stats(row, eps);
+            for ((yi, v), (wv, bv)) in yrow.iter_mut().zip(row).zip(w.iter().zip(b)) {
+                *yi = (v - mean) * rstd * wv + bv;
+            }
+        }
+        y
+    }
+}
+
+avx2_dispatch! {
+    /// The input gradient of [`ln_forward`] for output gradient `g`.
+    fn ln_grad_x(x: &[f32], w: &[f32], g: &[f32], eps: f32) -> Vec<f32> {
+        let d = w.len();
+        let mut out = vec![0f32; x.len()];
+        let mut gxhat = vec![0f32; d];
+        for ((orow, row), grow) in out.chunks_exact_mut(d).zip(x.chunks_exact(d)).zip(g.chunks_exact(d)) {
+            let (mean, rstd) = row_stats(row, eps);
+            // gx = rstd * (gxhat - mean(gxhat) - xhat * mean(gxhat * xhat)), gxhat = g * w.
+            for ((gh, gv), wv) in gxhat.iter_mut().zip(grow).zip(w) {
+                *gh = gv * wv;
+            }
+            let m1 = simd::sum_map(&gxhat, |gh| gh) / d as f32;
+            let m2 = simd::sum_pairs(&gxhat, row, |gh, v| gh * (v - mean) * rstd) / d as f32;
+            for ((oi, gh), v) in orow.iter_mut().zip(&gxhat).zip(row) {
+                *oi = rstd * (gh - m1 - (v - mean) * rstd * m2);
+            }
+        }
+        out
+    }
+}
+
+avx2_dispatch! {
+    /// The weight and bias gradients of [`ln_forward`], `(2, d)`: rows `sum g * xhat`, `sum g`.
+    fn ln_grad_wb(x: &[f32], g: &[f32], d: usize, eps: f32) -> Vec<f32> {
+        let mut out = vec![0f32; 2 * d];
+        let (gw, gb) = out.split_at_mut(d);
+        for (row, grow) in x.chunks_exact(d).zip(g.chunks_exact(d)) {
+            let (mean, rstd) = row_stats(row, eps);
+            for j in 0..d {
+                gw[j] += grow[j] * (row[j] - mean) * rstd;
+                gb[j] += grow[j];
+            }
+        }
+        out
+    }
 }
 
 impl CustomOp3 for Ln {
@@ -510,16 +602,10 @@ impl CustomOp3 for Ln {
         let x = slice(s1, l1, self.name())?;
         let w = slice(s2, l2, self.name())?;
         let b = slice(s3, l3, self.name())?;
-        let mut y = Vec::with_capacity(x.len());
-        for row in x.chunks_exact(d) {
-            let (mean, rstd) = row_stats(row, self.eps);
-            y.extend(
-                row.iter()
-                    .zip(w.iter().zip(b))
-                    .map(|(v, (wv, bv))| (v - mean) * rstd * wv + bv),
-            );
-        }
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
+        Ok((
+            CpuStorage::F32(ln_forward(x, w, b, self.eps)),
+            l1.shape().clone(),
+        ))
     }
     fn bwd(
         &self,
@@ -554,21 +640,14 @@ impl CustomOp3 for LnGradX {
         let x = slice(s1, l1, self.name())?;
         let w = slice(s2, l2, self.name())?;
         let g = slice(s3, l3, self.name())?;
-        let mut out = Vec::with_capacity(x.len());
-        let mut gxhat = vec![0f32; d];
-        for (row, grow) in x.chunks_exact(d).zip(g.chunks_exact(d)) {
-            let (mean, rstd) = row_stats(row, self.eps);
-            // gx = rstd * (gxhat - mean(gxhat) - xhat * mean(gxhat * xhat)), gxhat = g * w.
-            let (mut s1, mut s2) = (0f32, 0f32);
-            for j in 0..d {
-                let gh = grow[j] * w[j];
-                gxhat[j] = gh;
-                s1 += gh;
-                s2 += gh * (row[j] - mean) * rstd;
-            }
-            let (m1, m2) = (s1 / d as f32, s2 / d as f32);
-            out.extend((0..d).map(|j| rstd * (gxhat[j] - m1 - (row[j] - mean) * rstd * m2)));
+        if w.len() != d {
+            bail!(
+                "{}: weight {:?} does not match width {d}",
+                self.name(),
+                l2.dims()
+            );
         }
+        let out = ln_grad_x(x, w, g, self.eps);
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
@@ -588,16 +667,7 @@ impl CustomOp2 for LnGradWb {
         let d = last_dim(l1, self.name())?;
         let x = slice(s1, l1, self.name())?;
         let g = slice(s2, l2, self.name())?;
-        // Rows 0 and 1 of the (2, d) result: d weight = sum g * xhat, d bias = sum g.
-        let mut out = vec![0f32; 2 * d];
-        let (gw, gb) = out.split_at_mut(d);
-        for (row, grow) in x.chunks_exact(d).zip(g.chunks_exact(d)) {
-            let (mean, rstd) = row_stats(row, self.eps);
-            for j in 0..d {
-                gw[j] += grow[j] * (row[j] - mean) * rstd;
-                gb[j] += grow[j];
-            }
-        }
+        let out = ln_grad_wb(x, g, d, self.eps);
         Ok((CpuStorage::F32(out), Shape::from((2, d))))
     }
 }
@@ -642,12 +712,9 @@ impl CustomOp1 for Softmax {
         for row in x.chunks_exact(n) {
             let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let start = y.len();
-            let mut sum = 0f32;
-            for &v in row {
-                let e = (v - max).exp();
-                sum += e;
-                y.push(e);
-            }
+            // Exponentials first, then their sum: two loops the compiler vectorises.
+            y.extend(row.iter().map(|&v| vexp::exp(v - max)));
+            let sum: f32 = y[start..].iter().sum();
             let inv = 1.0 / sum;
             for v in &mut y[start..] {
                 *v *= inv;

@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::common::error::{EngineError, Result};
 use crate::common::params::{Init, ParamBuilder};
 use crate::common::random::dropout_keep;
-use crate::nets::fused;
+use crate::nets::{attention, fused};
 
 /// Additive mask value for disallowed attention pairs (finite, so no inf - inf anywhere).
 pub const MASK_VALUE: f32 = -1e9;
@@ -128,10 +128,11 @@ impl Linear {
                 dims,
             ));
         }
+        let rows: usize = lead.iter().product();
+        crate::nets::flops::add(2 * (rows * self.in_dim * self.out_dim) as u64);
         match &self.bias {
             Some(b) => fused::linear(x, &self.weight, b),
             None => {
-                let rows: usize = lead.iter().product();
                 let y = x.reshape((rows, self.in_dim))?.matmul(&self.weight.t()?)?;
                 let mut out_shape = lead.to_vec();
                 out_shape.push(self.out_dim);
@@ -276,6 +277,8 @@ impl Attention {
     }
 
     /// Attends from `x` `(B, T, d)` to `memory` `(B, S, d)` (pass `None` for self-attention).
+    /// On the CPU the heads run in one fused op ([`attention`]) unless dropout on the
+    /// probabilities is active or the scores or heads are large; elsewhere the composite path.
     pub fn forward(
         &self,
         x: &Tensor,
@@ -284,7 +287,24 @@ impl Attention {
         ctx: &mut Ctx,
     ) -> Result<Tensor> {
         let (b, t, _) = x.dims3()?;
+        let s = match memory {
+            Some(m) => m.dim(1)?,
+            None => t,
+        };
+        // Scores and weighted values: two products of 2 B T S d FLOPs (d = H d_h).
+        crate::nets::flops::add(4 * (b * t * s * self.dim) as u64);
+        let dropout_live = ctx.is_train() && self.p_drop > 0.0;
+        let fuse = !dropout_live && attention::fusable(x, t, s, self.dim / self.n_head, mask);
         let (q, k, v) = match (&self.qkv, &self.q, &self.kv, memory) {
+            (Some(qkv), _, _, None) if fuse => {
+                let y = attention::self_attention(&qkv.forward(x)?, self.n_head, mask)?;
+                return self.out.forward(&y);
+            }
+            (_, Some(q), Some(kv), Some(m)) if fuse => {
+                let y =
+                    attention::cross_attention(&q.forward(x)?, &kv.forward(m)?, self.n_head, mask)?;
+                return self.out.forward(&y);
+            }
             (Some(qkv), _, _, None) => {
                 let h = self.heads(&qkv.forward(x)?, 3)?;
                 (h[0].clone(), h[1].clone(), h[2].clone())

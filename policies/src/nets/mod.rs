@@ -7,13 +7,17 @@
 //! The data-dependent sizes (T, D, C and how C splits into observation tokens) are a
 //! separate [`NetShape`], fixed by the policy, not by the user.
 
+pub mod attention;
 pub mod blocks;
+pub mod flops;
 pub mod fused;
 pub mod layers;
 pub mod mlp;
+pub mod simd;
 mod skinny;
 pub mod tokens;
 pub mod transformer;
+pub mod vexp;
 
 use candle_core::Tensor;
 use rand_chacha::ChaCha8Rng;

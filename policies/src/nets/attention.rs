@@ -1,0 +1,658 @@
+//! Fused multi-head attention for the CPU: `softmax(q k^T / sqrt(d_h) + mask) v` per head in
+//! one custom op, with a one-pass backward.
+//!
+//! The composite path ([`crate::nets::layers::Attention`]) builds about a dozen graph nodes
+//! per attention (head split: reshape, permute, a copy and three narrows; scale, two batched
+//! matmuls over `B * H` tiny matrices, the mask's broadcast add, softmax, the head merge's
+//! transpose and copy), and candle's backward allocates a zero gradient and an add for every
+//! node. At the quick and mid network sizes (sequences of 10-16 tokens, 16-32 features per
+//! head) that bookkeeping, not arithmetic, was the attention's cost. Here the op reads the
+//! heads straight out of the projection's output (`(B, T, 3d)` packed q / k / v, or `q`
+//! `(B, T, d)` and `kv` `(B, S, 2d)` for cross-attention, head `h` at columns
+//! `h * d_h .. (h + 1) * d_h` of each part, as the composite path's reshape reads them) and
+//! writes `(B, T, d)` with the heads merged. The backward recomputes the probabilities (they
+//! are `T x S` per head, cheaper to recompute than to keep) and returns the gradients in the
+//! same packed layouts. Attention-probability dropout is not fused: callers use the composite
+//! path while it is active (training with `p_drop > 0`), so the dropout stream is unchanged.
+
+use std::sync::Arc;
+
+use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
+
+use crate::common::error::Result;
+use crate::nets::simd::{avx2_dispatch, axpy, dot};
+use crate::nets::vexp;
+
+/// One attention's geometry: `heads` heads of `head_dim` features, queries `t`, keys `s`.
+#[derive(Debug, Clone)]
+struct Geometry {
+    batch: usize,
+    t: usize,
+    s: usize,
+    heads: usize,
+    head_dim: usize,
+    scale: f32,
+    /// Additive `(t, s)` mask, row-major, or none.
+    mask: Option<Arc<Vec<f32>>>,
+}
+
+impl Geometry {
+    fn dim(&self) -> usize {
+        self.heads * self.head_dim
+    }
+}
+
+/// Rows of one packed source: row `r` of part `part` starts at `r * stride + part * dim`.
+#[derive(Clone, Copy)]
+struct Packed<'a> {
+    data: &'a [f32],
+    stride: usize,
+    offset: usize,
+}
+
+impl<'a> Packed<'a> {
+    /// The `head_dim` features of head `h` in row `row`.
+    #[inline(always)]
+    fn head(&self, row: usize, h: usize, head_dim: usize) -> &'a [f32] {
+        let start = row * self.stride + self.offset + h * head_dim;
+        &self.data[start..start + head_dim]
+    }
+}
+
+/// Softmax probabilities of query `qt` against the keys of head `h`, batch item `b`, into
+/// `p` (len `S`), with query row `t`'s mask.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn probabilities(
+    g: &Geometry,
+    hd: usize,
+    qt: &[f32],
+    k: Packed,
+    b: usize,
+    h: usize,
+    t: usize,
+    p: &mut [f32],
+) {
+    for (j, pj) in p.iter_mut().enumerate() {
+        *pj = g.scale * dot(qt, k.head(b * g.s + j, h, hd));
+    }
+    if let Some(m) = g.mask.as_deref() {
+        for (pj, mj) in p.iter_mut().zip(&m[t * g.s..(t + 1) * g.s]) {
+            *pj += mj;
+        }
+    }
+    let max = p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    for pj in p.iter_mut() {
+        *pj = vexp::exp(*pj - max);
+    }
+    let inv = 1.0 / p.iter().sum::<f32>();
+    for pj in p.iter_mut() {
+        *pj *= inv;
+    }
+}
+
+/// The forward pass for head width `HD` (0: `g.head_dim` at run time). A constant width
+/// lets the compiler unroll every per-head loop into straight-line SIMD code: the sequences
+/// here are 3-16 tokens, too short for a vectorised loop over them.
+#[inline(always)]
+fn forward_hd<const HD: usize>(g: &Geometry, q: Packed, k: Packed, v: Packed) -> Vec<f32> {
+    let (d, hd) = (g.dim(), if HD == 0 { g.head_dim } else { HD });
+    let mut out = vec![0f32; g.batch * g.t * d];
+    let mut p = vec![0f32; g.s];
+    for b in 0..g.batch {
+        for h in 0..g.heads {
+            for t in 0..g.t {
+                probabilities(g, hd, q.head(b * g.t + t, h, hd), k, b, h, t, &mut p);
+                let row = (b * g.t + t) * d + h * hd;
+                let o = &mut out[row..row + hd];
+                for (j, &pj) in p.iter().enumerate() {
+                    // A masked key's probability is exactly 0 (half of a causal mask).
+                    if pj != 0.0 {
+                        axpy(o, pj, v.head(b * g.s + j, h, hd));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The backward pass for head width `HD` (as [`forward_hd`]).
+#[inline(always)]
+fn backward_hd<const HD: usize>(
+    g: &Geometry,
+    q: Packed,
+    k: Packed,
+    v: Packed,
+    dout: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (d, hd) = (g.dim(), if HD == 0 { g.head_dim } else { HD });
+    let mut dq = vec![0f32; g.batch * g.t * d];
+    let mut dk = vec![0f32; g.batch * g.s * d];
+    let mut dv = vec![0f32; g.batch * g.s * d];
+    let mut p = vec![0f32; g.s];
+    let mut dp = vec![0f32; g.s];
+    for b in 0..g.batch {
+        for h in 0..g.heads {
+            for t in 0..g.t {
+                let qt = q.head(b * g.t + t, h, hd);
+                probabilities(g, hd, qt, k, b, h, t, &mut p);
+                let row = (b * g.t + t) * d + h * hd;
+                let go = &dout[row..row + hd];
+                // dP_j = dO . v_j; dS_j = P_j (dP_j - sum_i P_i dP_i) (softmax's Jacobian),
+                // times the score scale for the products' gradients.
+                for (j, dpj) in dp.iter_mut().enumerate() {
+                    *dpj = dot(go, v.head(b * g.s + j, h, hd));
+                }
+                let c: f32 = p.iter().zip(&dp).map(|(a, b)| a * b).sum();
+                let dqt = &mut dq[row..row + hd];
+                for (j, (&dpj, &pj)) in dp.iter().zip(&p).enumerate() {
+                    if pj == 0.0 {
+                        continue; // a masked key: every term below is a multiple of P_j
+                    }
+                    let w = g.scale * pj * (dpj - c);
+                    let kv_row = (b * g.s + j) * d + h * hd;
+                    axpy(dqt, w, k.head(b * g.s + j, h, hd));
+                    axpy(&mut dk[kv_row..kv_row + hd], w, qt);
+                    axpy(&mut dv[kv_row..kv_row + hd], pj, go);
+                }
+            }
+        }
+    }
+    (dq, dk, dv)
+}
+
+avx2_dispatch! {
+    /// Forward: `(B, T, d)`, heads merged.
+    fn forward(g: &Geometry, q: Packed, k: Packed, v: Packed) -> Vec<f32> {
+        match g.head_dim {
+            8 => forward_hd::<8>(g, q, k, v),
+            16 => forward_hd::<16>(g, q, k, v),
+            32 => forward_hd::<32>(g, q, k, v),
+            64 => forward_hd::<64>(g, q, k, v),
+            _ => forward_hd::<0>(g, q, k, v),
+        }
+    }
+}
+
+avx2_dispatch! {
+    /// Backward: `(dq (B, T, d), dk (B, S, d), dv (B, S, d))`, each heads-merged.
+    fn backward(g: &Geometry, q: Packed, k: Packed, v: Packed, dout: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        match g.head_dim {
+            8 => backward_hd::<8>(g, q, k, v, dout),
+            16 => backward_hd::<16>(g, q, k, v, dout),
+            32 => backward_hd::<32>(g, q, k, v, dout),
+            64 => backward_hd::<64>(g, q, k, v, dout),
+            _ => backward_hd::<0>(g, q, k, v, dout),
+        }
+    }
+}
+
+/// Interleaves `parts` (each `(rows, d)`) into `(rows, parts.len() * d)`.
+fn pack(parts: &[&[f32]], d: usize) -> Vec<f32> {
+    let rows = parts[0].len() / d;
+    let mut out = Vec::with_capacity(rows * d * parts.len());
+    for r in 0..rows {
+        for part in parts {
+            out.extend_from_slice(&part[r * d..(r + 1) * d]);
+        }
+    }
+    out
+}
+
+fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
+    let v = match s {
+        CpuStorage::F32(v) => v,
+        _ => bail!("{op}: only f32 tensors are supported"),
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => bail!("{op}: input must be contiguous"),
+    }
+}
+
+fn dims3(l: &Layout, op: &str) -> candle_core::Result<(usize, usize, usize)> {
+    match l.dims() {
+        &[a, b, c] => Ok((a, b, c)),
+        other => bail!("{op}: expected (B, T, C), got {other:?}"),
+    }
+}
+
+/// Self-attention over packed `(B, T, 3d)` q / k / v.
+struct SelfAttention(Geometry);
+/// Cross-attention from `q` `(B, T, d)` to packed `kv` `(B, S, 2d)`.
+struct CrossAttention(Geometry);
+struct SelfAttentionGrad(Geometry);
+struct CrossAttentionGrad(Geometry);
+
+impl SelfAttention {
+    fn sources<'a>(&self, x: &'a [f32]) -> (Packed<'a>, Packed<'a>, Packed<'a>) {
+        let d = self.0.dim();
+        let part = |i| Packed {
+            data: x,
+            stride: 3 * d,
+            offset: i * d,
+        };
+        (part(0), part(1), part(2))
+    }
+}
+
+fn check_self(g: &Geometry, l: &Layout, op: &str) -> candle_core::Result<()> {
+    let (b, t, c) = dims3(l, op)?;
+    if (b, t, t, c) != (g.batch, g.t, g.s, 3 * g.dim()) {
+        bail!(
+            "{op}: input {:?} does not match the attention's geometry",
+            l.dims()
+        );
+    }
+    Ok(())
+}
+
+fn check_cross(g: &Geometry, lq: &Layout, lkv: &Layout, op: &str) -> candle_core::Result<()> {
+    let (bq, t, cq) = dims3(lq, op)?;
+    let (bk, s, ck) = dims3(lkv, op)?;
+    if (bq, bk, t, s, cq, ck) != (g.batch, g.batch, g.t, g.s, g.dim(), 2 * g.dim()) {
+        bail!(
+            "{op}: inputs {:?} and {:?} do not match the attention's geometry",
+            lq.dims(),
+            lkv.dims()
+        );
+    }
+    Ok(())
+}
+
+impl CustomOp1 for SelfAttention {
+    fn name(&self) -> &'static str {
+        "segbench-self-attention"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        check_self(&self.0, l, self.name())?;
+        let x = contiguous(s, l, self.name())?;
+        let (q, k, v) = self.sources(x);
+        let g = &self.0;
+        Ok((
+            CpuStorage::F32(forward(g, q, k, v)),
+            Shape::from((g.batch, g.t, g.dim())),
+        ))
+    }
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let op = SelfAttentionGrad(self.0.clone());
+        Ok(Some(arg.apply_op2_no_bwd(&grad.contiguous()?, &op)?))
+    }
+}
+
+impl CustomOp2 for SelfAttentionGrad {
+    fn name(&self) -> &'static str {
+        "segbench-self-attention-grad"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        check_self(&self.0, l1, self.name())?;
+        let x = contiguous(s1, l1, self.name())?;
+        let dout = contiguous(s2, l2, self.name())?;
+        let g = &self.0;
+        if dout.len() != g.batch * g.t * g.dim() {
+            bail!("{}: gradient {:?} does not match", self.name(), l2.dims());
+        }
+        let (q, k, v) = SelfAttention(g.clone()).sources(x);
+        let (dq, dk, dv) = backward(g, q, k, v, dout);
+        Ok((
+            CpuStorage::F32(pack(&[&dq, &dk, &dv], g.dim())),
+            l1.shape().clone(),
+        ))
+    }
+}
+
+impl CrossAttention {
+    fn sources<'a>(&self, q: &'a [f32], kv: &'a [f32]) -> (Packed<'a>, Packed<'a>, Packed<'a>) {
+        let d = self.0.dim();
+        (
+            Packed {
+                data: q,
+                stride: d,
+                offset: 0,
+            },
+            Packed {
+                data: kv,
+                stride: 2 * d,
+                offset: 0,
+            },
+            Packed {
+                data: kv,
+                stride: 2 * d,
+                offset: d,
+            },
+        )
+    }
+}
+
+impl CustomOp2 for CrossAttention {
+    fn name(&self) -> &'static str {
+        "segbench-cross-attention"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        check_cross(&self.0, l1, l2, self.name())?;
+        let qs = contiguous(s1, l1, self.name())?;
+        let kvs = contiguous(s2, l2, self.name())?;
+        let (q, k, v) = self.sources(qs, kvs);
+        Ok((
+            CpuStorage::F32(forward(&self.0, q, k, v)),
+            l1.shape().clone(),
+        ))
+    }
+    fn bwd(
+        &self,
+        q: &Tensor,
+        kv: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        // One pass computes both gradients; they come back side by side in one flat
+        // `B*T*d + B*S*2d` buffer and are split here (views, no copy).
+        let g = &self.0;
+        let op = CrossAttentionGrad(g.clone());
+        let packed = q.apply_op3_no_bwd(kv, &grad.contiguous()?, &op)?;
+        let nq = g.batch * g.t * g.dim();
+        let gq = packed.narrow(0, 0, nq)?.reshape(q.shape())?;
+        let gkv = packed
+            .narrow(0, nq, packed.dim(0)? - nq)?
+            .reshape(kv.shape())?;
+        Ok((Some(gq), Some(gkv)))
+    }
+}
+
+impl CustomOp3 for CrossAttentionGrad {
+    fn name(&self) -> &'static str {
+        "segbench-cross-attention-grad"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = &self.0;
+        check_cross(g, l1, l2, self.name())?;
+        let d = g.dim();
+        let qs = contiguous(s1, l1, self.name())?;
+        let kvs = contiguous(s2, l2, self.name())?;
+        let dout = contiguous(s3, l3, self.name())?;
+        if dout.len() != qs.len() {
+            bail!("{}: gradient {:?} does not match", self.name(), l3.dims());
+        }
+        let (q, k, v) = CrossAttention(g.clone()).sources(qs, kvs);
+        let (dq, dk, dv) = backward(g, q, k, v, dout);
+        let mut out = dq;
+        out.extend_from_slice(&pack(&[&dk, &dv], d));
+        let n = out.len();
+        Ok((CpuStorage::F32(out), Shape::from(n)))
+    }
+}
+
+/// Largest `T * S` the fused path takes: past it (ACT's 100-query chunks at paper size) the
+/// composite path's matrix products beat this op's per-row loops.
+pub const MAX_FUSED_SCORES: usize = 4096;
+/// Widest head the fused path takes. At the paper size (64 features per head) gemm's
+/// kernels beat the per-row loops (SegDiff DTE at batch 1: ~1 ms of attention per forward
+/// fused, ~0.4 ms composite), and training there runs the composite path anyway (dropout).
+pub const MAX_FUSED_HEAD_DIM: usize = 32;
+
+fn geometry(
+    batch: usize,
+    t: usize,
+    s: usize,
+    heads: usize,
+    dim: usize,
+    mask: Option<&Tensor>,
+) -> Result<Geometry> {
+    let mask = match mask {
+        Some(m) => Some(Arc::new(m.flatten_all()?.to_vec1::<f32>()?)),
+        None => None,
+    };
+    Ok(Geometry {
+        batch,
+        t,
+        s,
+        heads,
+        head_dim: dim / heads,
+        scale: 1.0 / ((dim / heads) as f32).sqrt(),
+        mask,
+    })
+}
+
+/// Self-attention of packed `qkv` `(B, T, 3 dim)` with an optional additive `(T, T)` mask:
+/// `(B, T, dim)`. CPU and f32 only (the caller checks [`fusable`]).
+pub fn self_attention(qkv: &Tensor, heads: usize, mask: Option<&Tensor>) -> Result<Tensor> {
+    let (b, t, c) = qkv.dims3()?;
+    let g = geometry(b, t, t, heads, c / 3, mask)?;
+    Ok(qkv.contiguous()?.apply_op1(SelfAttention(g))?)
+}
+
+/// Cross-attention from `q` `(B, T, dim)` to packed `kv` `(B, S, 2 dim)` with an optional
+/// additive `(T, S)` mask: `(B, T, dim)`. CPU and f32 only (the caller checks [`fusable`]).
+pub fn cross_attention(
+    q: &Tensor,
+    kv: &Tensor,
+    heads: usize,
+    mask: Option<&Tensor>,
+) -> Result<Tensor> {
+    let (b, t, d) = q.dims3()?;
+    let s = kv.dim(1)?;
+    let g = geometry(b, t, s, heads, d, mask)?;
+    Ok(q.contiguous()?
+        .apply_op2(&kv.contiguous()?, CrossAttention(g))?)
+}
+
+/// Whether the fused op can run this attention: f32 on the CPU, `T * S` within
+/// [`MAX_FUSED_SCORES`], heads of at most [`MAX_FUSED_HEAD_DIM`] features, and a mask (if
+/// any) of shape `(T, S)`.
+pub fn fusable(x: &Tensor, t: usize, s: usize, head_dim: usize, mask: Option<&Tensor>) -> bool {
+    x.device().is_cpu()
+        && x.dtype() == candle_core::DType::F32
+        && t * s <= MAX_FUSED_SCORES
+        && head_dim <= MAX_FUSED_HEAD_DIM
+        && mask.is_none_or(|m| m.dims() == [t, s] && m.dtype() == candle_core::DType::F32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var, D};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// The composite reference: split heads, scaled scores + mask, softmax, merge.
+    fn reference(
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        heads: usize,
+        mask: Option<&Tensor>,
+    ) -> Tensor {
+        let split = |x: &Tensor| {
+            let (b, l, d) = x.dims3().unwrap();
+            x.reshape((b, l, heads, d / heads))
+                .unwrap()
+                .transpose(1, 2)
+                .unwrap()
+                .contiguous()
+                .unwrap()
+        };
+        let (b, t, d) = q.dims3().unwrap();
+        let (qh, kh, vh) = (split(q), split(k), split(v));
+        let scale = 1.0 / ((d / heads) as f64).sqrt();
+        let mut att = (qh * scale)
+            .unwrap()
+            .matmul(&kh.t().unwrap().contiguous().unwrap())
+            .unwrap();
+        if let Some(m) = mask {
+            att = att.broadcast_add(m).unwrap();
+        }
+        let p = candle_nn::ops::softmax(&att, D::Minus1).unwrap();
+        p.matmul(&vh)
+            .unwrap()
+            .transpose(1, 2)
+            .unwrap()
+            .reshape((b, t, d))
+            .unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    fn var(rng: &mut ChaCha8Rng, dims: &[usize]) -> Var {
+        Var::from_tensor(&crate::common::random::randn(rng, dims, &Device::Cpu).unwrap()).unwrap()
+    }
+
+    /// A mask with a masked entry in every row but the first, like DP's memory mask.
+    fn mask(t: usize, s: usize) -> Tensor {
+        let v: Vec<f32> = (0..t * s)
+            .map(|i| {
+                if i % s > i / s {
+                    crate::nets::layers::MASK_VALUE
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Tensor::from_vec(v, (t, s), &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn self_attention_matches_the_composite_path_in_value_and_gradient() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        // d 20 over 4 heads: 5 features per head, below the dot product's 8-wide chunks.
+        for (b, t, d, heads, masked) in [
+            (3, 7, 20, 4, true),
+            (2, 10, 64, 4, false),
+            (1, 1, 8, 2, true),
+        ] {
+            let x = var(&mut rng, &[b, t, 3 * d]);
+            let m = masked.then(|| mask(t, t));
+            let fused = self_attention(x.as_tensor(), heads, m.as_ref()).unwrap();
+            let parts: Vec<Tensor> = (0..3)
+                .map(|i| x.as_tensor().narrow(2, i * d, d).unwrap())
+                .collect();
+            let want = reference(&parts[0], &parts[1], &parts[2], heads, m.as_ref());
+            assert!(
+                max_diff(&fused, &want) < 1e-5,
+                "value {}",
+                max_diff(&fused, &want)
+            );
+            // A loss that weighs every output differently, so every gradient path is used.
+            let w = crate::common::random::randn(&mut rng, &[b, t, d], &Device::Cpu).unwrap();
+            let g_fused = (&fused * &w)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let g_want = (&want * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let (gf, gw) = (
+                g_fused.get(x.as_tensor()).unwrap(),
+                g_want.get(x.as_tensor()).unwrap(),
+            );
+            assert!(
+                max_diff(gf, gw) < 1e-4,
+                "grad {} for {:?}",
+                max_diff(gf, gw),
+                (b, t, d)
+            );
+        }
+    }
+
+    #[test]
+    fn cross_attention_matches_the_composite_path_in_value_and_gradient() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for (b, t, s, d, heads, masked) in [(3, 10, 3, 32, 4, true), (2, 4, 9, 12, 3, false)] {
+            let q = var(&mut rng, &[b, t, d]);
+            let kv = var(&mut rng, &[b, s, 2 * d]);
+            let m = masked.then(|| mask(t, s));
+            let fused = cross_attention(q.as_tensor(), kv.as_tensor(), heads, m.as_ref()).unwrap();
+            let k = kv.as_tensor().narrow(2, 0, d).unwrap();
+            let v = kv.as_tensor().narrow(2, d, d).unwrap();
+            let want = reference(q.as_tensor(), &k, &v, heads, m.as_ref());
+            assert!(
+                max_diff(&fused, &want) < 1e-5,
+                "value {}",
+                max_diff(&fused, &want)
+            );
+            let w = crate::common::random::randn(&mut rng, &[b, t, d], &Device::Cpu).unwrap();
+            let g_fused = (&fused * &w)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let g_want = (&want * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            for x in [&q, &kv] {
+                let (gf, gw) = (
+                    g_fused.get(x.as_tensor()).unwrap(),
+                    g_want.get(x.as_tensor()).unwrap(),
+                );
+                assert!(max_diff(gf, gw) < 1e-4, "grad {}", max_diff(gf, gw));
+            }
+        }
+    }
+
+    #[test]
+    fn masked_keys_get_exactly_zero_weight() {
+        // Query 0 may see key 0 only: its output is v_0 exactly, whatever the other keys hold.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let x = var(&mut rng, &[1, 4, 3 * 8]);
+        let y = self_attention(x.as_tensor(), 2, Some(&mask(4, 4))).unwrap();
+        let v0 = x
+            .as_tensor()
+            .narrow(2, 16, 8)
+            .unwrap()
+            .get(0)
+            .unwrap()
+            .get(0)
+            .unwrap();
+        let y0 = y.get(0).unwrap().get(0).unwrap();
+        assert_eq!(y0.to_vec1::<f32>().unwrap(), v0.to_vec1::<f32>().unwrap());
+    }
+
+    #[test]
+    fn bad_geometry_is_an_error_not_a_panic() {
+        let dev = Device::Cpu;
+        let x = Tensor::zeros((2, 5, 12), candle_core::DType::F32, &dev).unwrap();
+        // 12 is not 3 * d for a d that 5 heads divide evenly: the op's shape check refuses.
+        let op = SelfAttention(geometry(2, 5, 5, 5, 4, None).unwrap());
+        assert!(x.apply_op1(op).is_err());
+        let wrong_mask = Tensor::zeros((5, 4), candle_core::DType::F32, &dev).unwrap();
+        assert!(!fusable(&x, 5, 5, 4, Some(&wrong_mask)));
+        assert!(!fusable(&x, 100, 100, 4, None));
+        assert!(!fusable(&x, 5, 5, 64, None));
+        assert!(fusable(&x, 5, 5, 4, None));
+    }
+}

@@ -1,0 +1,207 @@
+//! AVX2 builds of the element-wise and attention kernels, chosen at run time.
+//!
+//! segbench compiles for the baseline x86-64 target (SSE2, 4 f32 lanes), so the loops the
+//! compiler vectorises in [`crate::nets::fused`] and [`crate::nets::attention`] ran at half
+//! the width of every CPU we run on (gemm dispatches its own AVX2 kernels; our code did
+//! not). `avx2_dispatch!` compiles one kernel body twice, for the baseline and with AVX2
+//! enabled, and picks the AVX2 build when the CPU reports the feature. The two builds give
+//! bit-identical results: the bodies contain no fused multiply-adds (Rust never contracts
+//! `a * b + c`), every vectorised loop is element-wise, and sums keep their sequential
+//! order; the kernels' tests check that on the same inputs. `SEGBENCH_SIMD=portable` forces
+//! the baseline build (for debugging and for comparing the two).
+
+use std::sync::atomic::{AtomicU8, Ordering};
+
+/// 0: not decided yet; 1: AVX2; 2: portable.
+static CHOICE: AtomicU8 = AtomicU8::new(0);
+
+/// Whether the AVX2 builds run: the CPU has AVX2 and `SEGBENCH_SIMD` is not `portable`.
+#[inline]
+pub fn avx2_enabled() -> bool {
+    match CHOICE.load(Ordering::Relaxed) {
+        1 => true,
+        2 => false,
+        _ => {
+            let on = detect() && std::env::var("SEGBENCH_SIMD").as_deref() != Ok("portable");
+            CHOICE.store(if on { 1 } else { 2 }, Ordering::Relaxed);
+            on
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn detect() -> bool {
+    std::is_x86_feature_detected!("avx2")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn detect() -> bool {
+    false
+}
+
+/// Forces the portable builds on (`true`) or back to detection (`false`); for tests that
+/// compare the two builds. Results are bit-identical either way, so other threads running
+/// kernels meanwhile are unaffected.
+#[cfg(test)]
+pub fn force_portable(on: bool) {
+    CHOICE.store(if on { 2 } else { 0 }, Ordering::Relaxed);
+}
+
+/// `fn NAME(args) -> RET { BODY }` compiled twice, for the baseline target and with AVX2,
+/// dispatched by [`avx2_enabled`]. Helpers the body calls must be `#[inline(always)]` to be
+/// compiled into the AVX2 build.
+macro_rules! avx2_dispatch {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident $(<$g:ident: $bound:path>)? ($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
+        $(#[$meta])*
+        $vis fn $name $(<$g: $bound>)? ($($arg: $ty),*) -> $ret {
+            #[inline(always)]
+            fn body $(<$g: $bound>)? ($($arg: $ty),*) -> $ret $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2 $(<$g: $bound>)? ($($arg: $ty),*) -> $ret {
+                    body $(::<$g>)? ($($arg),*)
+                }
+                if $crate::nets::simd::avx2_enabled() {
+                    // SAFETY: `avx2_enabled` checked that this CPU supports AVX2.
+                    return unsafe { avx2 $(::<$g>)? ($($arg),*) };
+                }
+            }
+            body $(::<$g>)? ($($arg),*)
+        }
+    };
+}
+
+pub(crate) use avx2_dispatch;
+
+/// Eight lanes, copied into a local array: the compiler cannot prove that two slices of
+/// the same buffers never overlap once these helpers are inlined, and without that proof
+/// it leaves short unrolled loops scalar; on a local array it emits one SIMD op.
+#[inline(always)]
+fn lanes(x: &[f32]) -> [f32; 8] {
+    let mut out = [0f32; 8];
+    out.copy_from_slice(x);
+    out
+}
+
+/// Folds eight partial sums in a fixed order.
+#[inline(always)]
+fn fold8(acc: [f32; 8]) -> f32 {
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+/// `sum_i f(a_i, b_i)` over two equally long slices with eight partial sums in a fixed order:
+/// a reduction the compiler vectorises (it never reassociates a sequential f32 sum), with
+/// the same bits in both builds.
+#[inline(always)]
+pub fn sum_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(&x, &y)| f(x, y))
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        let (x, y) = (lanes(x), lanes(y));
+        for i in 0..8 {
+            acc[i] += f(x[i], y[i]);
+        }
+    }
+    fold8(acc) + tail
+}
+
+/// `sum_i f(a_i)` with eight partial sums (as [`sum_pairs`]).
+#[inline(always)]
+pub fn sum_map(a: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    sum_pairs(a, a, |x, _| f(x))
+}
+
+/// `a . b` (as [`sum_pairs`]).
+#[inline(always)]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    sum_pairs(a, b, |x, y| x * y)
+}
+
+/// `y += a x`.
+#[inline(always)]
+pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+    let mut cy = y.chunks_exact_mut(8);
+    let mut cx = x.chunks_exact(8);
+    for (yc, xc) in (&mut cy).zip(&mut cx) {
+        let (mut yv, xv) = (lanes(yc), lanes(xc));
+        for i in 0..8 {
+            yv[i] += a * xv[i];
+        }
+        yc.copy_from_slice(&yv);
+    }
+    for (yi, xi) in cy.into_remainder().iter_mut().zip(cx.remainder()) {
+        *yi += a * xi;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nets::fused;
+    use candle_core::{Device, Tensor, Var};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// Every dispatched kernel's value and gradient, as bits.
+    fn run_kernels(x: &Var, w: &Var, b: &Var) -> Vec<Vec<u32>> {
+        let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());
+        let ln = fused::layer_norm(xt, wt, bt, 1e-5, true).unwrap();
+        let act = (fused::gelu(&ln).unwrap() + fused::mish(xt).unwrap()).unwrap();
+        let biased = fused::add_bias(&act, bt).unwrap();
+        let (bs, t, d) = xt.dims3().unwrap();
+        let qkv = Tensor::cat(&[&biased, xt, &ln], 2).unwrap();
+        let att = crate::nets::attention::self_attention(&qkv, 4, None).unwrap();
+        let loss = (att.sqr().unwrap().sum_all().unwrap() + biased.sum_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        let bits = |t: &Tensor| -> Vec<u32> {
+            t.flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        assert_eq!((bs, t, d), (3, 10, 32));
+        let mut out = vec![bits(&att), bits(&biased)];
+        for v in [x, w, b] {
+            out.push(bits(grads.get(v.as_tensor()).unwrap()));
+        }
+        out
+    }
+
+    #[test]
+    fn the_avx2_and_portable_builds_give_the_same_bits() {
+        if !detect() {
+            eprintln!("no AVX2 on this CPU: only the portable build exists, nothing to compare");
+            return;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let dev = Device::Cpu;
+        let var = |rng: &mut ChaCha8Rng, dims: &[usize]| {
+            Var::from_tensor(&crate::common::random::randn(rng, dims, &dev).unwrap()).unwrap()
+        };
+        // Width 32 (4 heads of 8) plus odd tails are covered by the kernels' own tests.
+        let (x, w, b) = (
+            var(&mut rng, &[3, 10, 32]),
+            var(&mut rng, &[32]),
+            var(&mut rng, &[32]),
+        );
+        force_portable(true);
+        let portable = run_kernels(&x, &w, &b);
+        force_portable(false);
+        assert!(avx2_enabled() || std::env::var("SEGBENCH_SIMD").as_deref() == Ok("portable"));
+        let avx2 = run_kernels(&x, &w, &b);
+        assert_eq!(portable.len(), avx2.len());
+        for (i, (p, a)) in portable.iter().zip(&avx2).enumerate() {
+            assert!(p == a, "output {i} differs between the builds");
+        }
+    }
+}
