@@ -31,6 +31,9 @@ pub enum HarnessError {
     /// Core data errors.
     #[error(transparent)]
     Core(#[from] segbench_core::CoreError),
+    /// A benchmark's own computation failed (not a policy's: e.g. the sgemm peak).
+    #[error("benchmark {what} failed: {message}")]
+    Bench { what: String, message: String },
     /// Dataset errors (reading, writing, importing robomimic files).
     #[error(transparent)]
     Data(#[from] segbench_data::DataError),

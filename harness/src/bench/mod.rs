@@ -4,12 +4,14 @@
 //! with the `python` feature); [`policies`] times training and per-control-step inference
 //! of SegDiff, DP and ACT at the registry's network sizes on real observations;
 //! [`batched_eval`] compares an evaluation with environments in lockstep against one at a
-//! time; [`reference`](mod@reference) hands the same networks to the PyTorch script and computes
+//! time; [`peak`] measures the sgemm peak the arithmetic rows compare against;
+//! [`reference`](mod@reference) hands the same networks to the PyTorch script and computes
 //! segbench / PyTorch ratios; [`report`] writes the Markdown and JSON report with the
 //! machine it ran on. The subcommand is [`crate::cmd::bench`].
 
 pub mod batched_eval;
 pub mod envs;
+pub mod peak;
 pub mod policies;
 pub mod reference;
 pub mod report;

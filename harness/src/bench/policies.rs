@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use segbench_core::{Env, ObsHistory, ObsLayout, Policy, Telemetry};
 use segbench_policies::api::{BenchVariant, PolicyEntry, TrainData, TrainRequest};
 use segbench_policies::cond_model::TrainProgress;
+use segbench_policies::nets::flops;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
 
@@ -317,6 +318,12 @@ pub struct InferBench {
     pub split: Option<SegDiffSplit>,
     /// SegDiff only: fraction of predicted rows that had a buffer to invert.
     pub inverted_fraction: Option<f64>,
+    /// Mean GFLOP of the networks' products per full-batch prediction (older reports: none).
+    #[serde(default)]
+    pub gflop_per_step: Option<f64>,
+    /// Achieved GFLOP/s (wall) over the full-batch predictions (older reports: none).
+    #[serde(default)]
+    pub gflops: Option<f64>,
 }
 
 /// Everything measured for one policy at one size.
@@ -356,6 +363,10 @@ pub struct PolicyBench {
     pub demo_frames: usize,
     /// One entry per (policy, size), size-major.
     pub cases: Vec<CaseBench>,
+    /// Single-thread sgemm GFLOP/s measured at the start of the run ([`super::peak`]; older
+    /// reports: none).
+    #[serde(default)]
+    pub sgemm_peak_gflops: Option<f64>,
 }
 
 /// Collects `n` successful expert demos of `task` (seeds 0..), giving up after `2n + 20`.
@@ -516,10 +527,13 @@ struct StepRecord {
     network_ms: Option<f64>,
     /// SegDiff split `[interp, inversion, sampling, total]`.
     split: Option<[f64; 4]>,
+    /// Floating-point operations of the networks' products in this call
+    /// (`segbench_policies::nets::flops`).
+    flops: u64,
 }
 
 impl StepRecord {
-    fn new(wall_ms: f64, cpu_ms: f64, tel: &[Telemetry], batch: usize) -> Self {
+    fn new(wall_ms: f64, cpu_ms: f64, flops: u64, tel: &[Telemetry], batch: usize) -> Self {
         // DP and ACT mark the slots that predicted; SegDiff (n_exec = 1) predicts every
         // slot every step and marks none.
         let marked = tel.iter().any(|t| t.values.contains_key("replanned"));
@@ -556,6 +570,7 @@ impl StepRecord {
             inverted,
             network_ms,
             split,
+            flops,
         }
     }
 }
@@ -572,6 +587,8 @@ struct Summary {
     splits: Vec<[f64; 4]>,
     /// Share of predicted rows that had a buffer to invert.
     inverted_fraction: f64,
+    /// Mean GFLOP and achieved GFLOP/s (wall) of the full-batch predictions, if any.
+    arithmetic: Option<(f64, f64)>,
 }
 
 fn summarise(records: &[StepRecord], batch: usize) -> Result<Summary, HarnessError> {
@@ -590,6 +607,11 @@ fn summarise(records: &[StepRecord], batch: usize) -> Result<Summary, HarnessErr
         network_ms: full.iter().filter_map(|r| r.network_ms).collect(),
         splits: full.iter().filter_map(|r| r.split).collect(),
         inverted_fraction: inv as f64 / rows.max(1) as f64,
+        arithmetic: (!full.is_empty()).then(|| {
+            let gflop: f64 = full.iter().map(|r| r.flops as f64 / 1e9).sum();
+            let secs: f64 = full.iter().map(|r| r.wall_ms / 1e3).sum();
+            (gflop / full.len() as f64, gflop / secs.max(1e-12))
+        }),
     })
 }
 
@@ -633,15 +655,17 @@ fn run_steps(
     let mut step = 0usize;
     let mut timer: Option<Instant> = None;
     loop {
-        let (t0, c0) = (Instant::now(), thread_cpu_s());
+        let (t0, c0, f0) = (Instant::now(), thread_cpu_s(), flops::total());
         let actions = policy.act(&hist)?;
-        let (wall_ms, cpu_ms) = (
+        let (wall_ms, cpu_ms, n_flops) = (
             t0.elapsed().as_secs_f64() * 1e3,
             (thread_cpu_s() - c0) * 1e3,
+            flops::total().wrapping_sub(f0),
         );
         if step >= cfg.warmup {
             timer.get_or_insert_with(Instant::now);
-            records.push(StepRecord::new(wall_ms, cpu_ms, &policy.telemetry(), batch));
+            let tel = policy.telemetry();
+            records.push(StepRecord::new(wall_ms, cpu_ms, n_flops, &tel, batch));
         }
         step += 1;
         for (i, env) in envs.iter_mut().enumerate() {
@@ -685,6 +709,11 @@ pub fn bench_policies(
     on_case: &mut dyn FnMut(&CaseBench) -> Result<(), HarnessError>,
 ) -> Result<PolicyBench, HarnessError> {
     cfg.validate()?;
+    let peak = super::peak::sgemm_gflops(super::peak::SGEMM_N, 3)?;
+    log(&format!(
+        "sgemm {n} x {n} peak: {peak:.1} GFLOP/s",
+        n = super::peak::SGEMM_N
+    ));
     let (demos, layout, task) = collect_demos(&cfg.task, cfg.demos)?;
     let demo_frames = demos.iter().map(|d| d.actions.len()).sum();
     log(&format!(
@@ -729,6 +758,7 @@ pub fn bench_policies(
                         network_ms: net,
                         splits,
                         inverted_fraction: inv,
+                        arithmetic,
                     } = summarise(&records, b)?;
                     let split = (!splits.is_empty()).then(|| {
                         let m = |k: usize| mean(&splits.iter().map(|s| s[k]).collect::<Vec<_>>());
@@ -761,6 +791,8 @@ pub fn bench_policies(
                         network_ms: (!net.is_empty()).then(|| mean(&net)),
                         split,
                         inverted_fraction: is_segdiff.then_some(inv),
+                        gflop_per_step: arithmetic.map(|a| a.0),
+                        gflops: arithmetic.map(|a| a.1),
                     });
                 }
             }
@@ -828,5 +860,6 @@ pub fn bench_policies(
         task,
         demo_frames,
         cases,
+        sgemm_peak_gflops: Some(peak),
     })
 }

@@ -301,6 +301,7 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
             );
         }
     }
+    arithmetic_table(s, p);
     let seg: Vec<_> = p
         .cases
         .iter()
@@ -428,4 +429,48 @@ pub fn write_report(dir: &Path, r: &BenchReport) -> Result<(PathBuf, PathBuf), H
     write_atomic(&md, render_markdown(r).as_bytes())?;
     write_json_atomic(&json, r)?;
     Ok((md, json))
+}
+
+/// The arithmetic of each control step against the run's sgemm peak (issue 22).
+fn arithmetic_table(s: &mut String, p: &PolicyBench) {
+    let rows: Vec<_> = p
+        .cases
+        .iter()
+        .flat_map(|k| k.inference.iter().map(move |r| (k, r)))
+        .filter(|(_, r)| r.gflop_per_step.is_some())
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    let _ = writeln!(s, "\n### Arithmetic per control step\n");
+    let peak = p.sgemm_peak_gflops;
+    let _ = writeln!(
+        s,
+        "GFLOP of the networks' products (every Linear forward, `2 rows in out`, and the \
+         attention's two products, `4 B H T S d_h`; element-wise work, a few percent, is not \
+         counted) per full-batch prediction, the achieved rate over those calls (wall time of \
+         the whole `act` call), and that rate against the single-thread sgemm peak measured at \
+         the start of this run ({}, {n} x {n} f32 through the same gemm kernels).\n",
+        peak.map_or("not measured".to_string(), |g| format!("{g:.1} GFLOP/s")),
+        n = super::peak::SGEMM_N
+    );
+    let _ = writeln!(
+        s,
+        "| policy | variant | size | batch | GFLOP / step | GFLOP/s | % of sgemm peak |"
+    );
+    let _ = writeln!(s, "|---|---|---|---:|---:|---:|---:|");
+    for (k, r) in rows {
+        let rate = r.gflops.unwrap_or(f64::NAN);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {:.1} | {} |",
+            k.policy,
+            r.label,
+            k.size,
+            r.batch,
+            r.gflop_per_step.map_or("-".into(), |g| format!("{g:.3}")),
+            rate,
+            peak.map_or("-".into(), |pk| format!("{:.0}%", 100.0 * rate / pk)),
+        );
+    }
 }
