@@ -165,6 +165,10 @@ enum Cmd {
         /// (interpolation / inversion / sampling / total), the paper's IS / SS table shape.
         #[arg(long)]
         timing: bool,
+        /// Also print (and write speed.md) the commanded speed per segment phase against
+        /// the demos', the DTE branch shares and episode lengths (SegDiff; the L study).
+        #[arg(long)]
+        speed: bool,
     },
     /// PNG plots of a sweep into DIR/plots (ablation curves, recon histograms, learning curves).
     Plot {
@@ -347,7 +351,7 @@ fn main() -> Result<()> {
             cmd::eval::run(checkpoint, task, overrides, rollout, out, demos, force)?
         }
         Cmd::Sweep(args) => cmd::sweep::run(&args, threads)?,
-        Cmd::Table { dir, timing } => cmd::table::run(&dir, timing)?,
+        Cmd::Table { dir, timing, speed } => cmd::table::run(&dir, timing, speed)?,
         Cmd::Plot {
             dir,
             extra_x,

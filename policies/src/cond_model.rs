@@ -12,7 +12,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::api::capped_batch;
-use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
 use crate::common::params::ParamStore;
@@ -174,14 +173,18 @@ impl CondModel {
         // cond rows are `n_obs_steps` frames of `obs_dim` values: fit per observation dim.
         let obs_dim = samples.cond_dim / samples.cond_tokens().max(1);
         let obs_norm = fit_normalizer(&samples.cond, obs_dim, norm.obs_range_floor)?;
-        let act_norm = fit_normalizer(&samples.target, ENC_DIM, norm.action_range_floor)?;
+        let act_norm = fit_normalizer(
+            &samples.target,
+            samples.point_dim(),
+            norm.action_range_floor,
+        )?;
         let mut cond = samples.cond.clone();
         obs_norm.normalize_slice(&mut cond)?;
         let mut target = samples.target.clone();
         act_norm.normalize_slice(&mut target)?;
         let shape = NetShape {
             horizon: samples.horizon,
-            action_dim: ENC_DIM,
+            action_dim: samples.point_dim(),
             cond_dim: n_obs,
             cond_tokens: samples.cond_tokens().max(1),
         };
@@ -194,7 +197,7 @@ impl CondModel {
         let mut window = LossWindow::<1>::new(steps);
         for step in 0..steps {
             let [xb, cb] = order.gather(&mut rng, bs, [(&target, tdim), (&cond, n_obs)]);
-            let x0 = Tensor::from_vec(xb, (bs, samples.horizon, ENC_DIM), device)?;
+            let x0 = Tensor::from_vec(xb, (bs, samples.horizon, samples.point_dim()), device)?;
             let c = Tensor::from_vec(cb, (bs, n_obs), device)?;
             let s = trainer.train_step(&x0, &c)?;
             window.push(step, [s.loss], progress);

@@ -22,7 +22,8 @@ pub struct TrainEpisode {
 pub struct SampleSet {
     /// `n x cond_dim` observation histories (unnormalised).
     pub cond: Vec<f32>,
-    /// `n x horizon x ENC_DIM` encoded target trajectories (unnormalised).
+    /// `n x horizon x point_dim()` target trajectories (unnormalised): encoded poses,
+    /// followed per point by `extra_channels` more values.
     pub target: Vec<f32>,
     /// Number of samples.
     pub n: usize,
@@ -36,12 +37,20 @@ pub struct SampleSet {
     pub episode: Vec<usize>,
     /// Number of keyposes found per episode.
     pub keyposes_per_episode: Vec<usize>,
+    /// Values per target point beyond the pose encoding (SegDiff's time-to-go channel:
+    /// 1, [`crate::segdiff::time_aware`]; 0 for every other policy).
+    pub extra_channels: usize,
 }
 
 impl SampleSet {
+    /// Values per target point.
+    pub fn point_dim(&self) -> usize {
+        ENC_DIM + self.extra_channels
+    }
+
     /// Values per target row.
     pub fn target_dim(&self) -> usize {
-        self.horizon * ENC_DIM
+        self.horizon * self.point_dim()
     }
 }
 

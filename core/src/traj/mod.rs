@@ -24,7 +24,8 @@ pub use keypose::{
     KeyposeKind, KeyposeMethod,
 };
 pub use resample::{
-    resample_actions, resample_flat, solve_tridiagonal, Interpolation, NaturalCubicSpline,
+    resample_actions, resample_flat, sample_actions_at, solve_tridiagonal, Interpolation,
+    NaturalCubicSpline,
 };
 pub use rmse::{rmse, rmse_actions};
 pub use segment::{next_keypose, segment_samples, segment_slice, SegmentSample};

@@ -191,12 +191,6 @@ pub fn resample_actions(
     len: usize,
     interp: Interpolation,
 ) -> Result<Vec<Action>, CoreError> {
-    let n = actions.len();
-    if n == 0 {
-        return Err(CoreError::Trajectory(
-            "resampling needs at least one action, got none".into(),
-        ));
-    }
     if len < 2 {
         return Err(CoreError::Invalid {
             what: "resample length L".into(),
@@ -204,62 +198,126 @@ pub fn resample_actions(
             accepted: "an integer >= 2".into(),
         });
     }
-    for (t, a) in actions.iter().enumerate() {
-        if let Some(i) = a.0.iter().position(|v| !v.is_finite()) {
-            return Err(CoreError::Trajectory(format!(
-                "resampling: action {t} component {i} is not finite ({})",
-                a.0[i]
-            )));
-        }
-    }
+    let curve = ActionCurve::new(actions, interp)?;
+    let n = actions.len();
     if n == 1 {
         return Ok(vec![actions[0]; len]);
     }
-    let quats: Vec<[f64; 4]> = actions
-        .iter()
-        .enumerate()
-        .map(|(t, a)| {
-            let q = a.quat();
-            quat_normalize([q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64]).map_err(|_| {
-                CoreError::Trajectory(format!("resampling: action {t} has a zero quaternion"))
-            })
+    Ok((0..len)
+        .map(|j| {
+            let (i, b) = param(j, n, len);
+            curve.at(i, b)
         })
-        .collect::<Result<_, _>>()?;
-    let splines = match interp {
-        Interpolation::Cubic => {
-            let mut s = Vec::with_capacity(3);
-            for d in 0..3 {
-                let ys: Vec<f64> = actions.iter().map(|a| a.0[d] as f64).collect();
-                s.push(NaturalCubicSpline::uniform(&ys)?);
-            }
-            Some(s)
-        }
-        Interpolation::Linear => None,
-    };
+        .collect())
+}
 
-    let mut out = Vec::with_capacity(len);
-    for j in 0..len {
-        let (i, b) = param(j, n, len);
-        if b == 0.0 {
-            out.push(actions[i]);
-            continue;
+/// The curve through `actions` (step index `u in [0, n - 1]`, as in the module docs)
+/// evaluated at arbitrary positions `us`, each clamped to `[0, n - 1]`. A position that is
+/// exactly an integer reproduces that action bit for bit.
+///
+/// SegDiff's time-aware buffer update uses it to cut a trajectory at a fractional point
+/// (one control step into a segment that spans several trajectory points, or a fraction
+/// of one). Errors as [`resample_actions`] does on bad actions, and on a non-finite
+/// position.
+pub fn sample_actions_at(
+    actions: &[Action],
+    us: &[f64],
+    interp: Interpolation,
+) -> Result<Vec<Action>, CoreError> {
+    let curve = ActionCurve::new(actions, interp)?;
+    let last = (actions.len() - 1) as f64;
+    us.iter()
+        .map(|&u| {
+            if !u.is_finite() {
+                return Err(CoreError::Invalid {
+                    what: "curve position".into(),
+                    value: u.to_string(),
+                    accepted: format!("a finite number in [0, {last}]"),
+                });
+            }
+            let u = u.clamp(0.0, last);
+            // Split into step and fraction; the last step is the end of the last interval.
+            let i = (u.floor() as usize).min(actions.len().saturating_sub(2));
+            Ok(curve.at(i, u - i as f64))
+        })
+        .collect()
+}
+
+/// The interpolating curve through a checked action sequence: the spline per translation
+/// axis (cubic) and the normalised quaternions (slerp), shared by the resamplers.
+struct ActionCurve<'a> {
+    actions: &'a [Action],
+    quats: Vec<[f64; 4]>,
+    splines: Option<Vec<NaturalCubicSpline>>,
+}
+
+impl<'a> ActionCurve<'a> {
+    fn new(actions: &'a [Action], interp: Interpolation) -> Result<Self, CoreError> {
+        if actions.is_empty() {
+            return Err(CoreError::Trajectory(
+                "resampling needs at least one action, got none".into(),
+            ));
         }
-        let (a0, a1) = (&actions[i], &actions[i + 1]);
+        for (t, a) in actions.iter().enumerate() {
+            if let Some(i) = a.0.iter().position(|v| !v.is_finite()) {
+                return Err(CoreError::Trajectory(format!(
+                    "resampling: action {t} component {i} is not finite ({})",
+                    a.0[i]
+                )));
+            }
+        }
+        let quats: Vec<[f64; 4]> = actions
+            .iter()
+            .enumerate()
+            .map(|(t, a)| {
+                let q = a.quat();
+                quat_normalize([q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64]).map_err(|_| {
+                    CoreError::Trajectory(format!("resampling: action {t} has a zero quaternion"))
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        let splines = match interp {
+            Interpolation::Cubic if actions.len() > 1 => {
+                let mut s = Vec::with_capacity(3);
+                for d in 0..3 {
+                    let ys: Vec<f64> = actions.iter().map(|a| a.0[d] as f64).collect();
+                    s.push(NaturalCubicSpline::uniform(&ys)?);
+                }
+                Some(s)
+            }
+            _ => None,
+        };
+        Ok(ActionCurve {
+            actions,
+            quats,
+            splines,
+        })
+    }
+
+    /// The curve on interval `i` at fraction `b in [0, 1]`; `b == 0` is action `i` itself,
+    /// `b == 1` action `i + 1`.
+    fn at(&self, i: usize, b: f64) -> Action {
+        if b == 0.0 || self.actions.len() == 1 {
+            return self.actions[i];
+        }
+        if b >= 1.0 {
+            return self.actions[i + 1];
+        }
+        let (a0, a1) = (&self.actions[i], &self.actions[i + 1]);
         let mut v = [0.0f32; ACTION_DIM];
         for d in 0..3 {
-            v[d] = match &splines {
+            v[d] = match &self.splines {
                 Some(s) => s[d].eval_interval(i, b) as f32,
                 None => ((1.0 - b) * a0.0[d] as f64 + b * a1.0[d] as f64) as f32,
             };
         }
-        let q = quat_slerp(quats[i], quats[i + 1], b);
+        let q = quat_slerp(self.quats[i], self.quats[i + 1], b);
         for d in 0..4 {
             v[3 + d] = q[d] as f32;
         }
         v[7] = a0.gripper();
-        out.push(Action(v));
+        Action(v)
     }
-    Ok(out)
 }
 
 /// [`resample_actions`] over a flat row-major buffer of `n` rows of [`ACTION_DIM`] values;
@@ -451,5 +509,36 @@ mod tests {
         let i: Interpolation = serde_json::from_str("\"cubic\"").unwrap();
         assert_eq!(i, Interpolation::Cubic);
         assert!(serde_json::from_str::<Interpolation>("\"Cubic\"").is_err());
+    }
+
+    #[test]
+    fn sampling_at_positions_agrees_with_resampling() {
+        // The positions resample_actions uses give its output bit for bit (integers exactly,
+        // fractions through the same interval evaluation).
+        let acts = line(7);
+        for interp in [Interpolation::Cubic, Interpolation::Linear] {
+            let us: Vec<f64> = (0..13).map(|j| j as f64 * 6.0 / 12.0).collect();
+            let at = sample_actions_at(&acts, &us, interp).unwrap();
+            assert_eq!(at, resample_actions(&acts, 13, interp).unwrap());
+        }
+        // A fractional cut of the 0, 1, 0 curve: u = 0.5 is the spline's 0.6875.
+        let bump: Vec<Action> = [0.0f32, 1.0, 0.0]
+            .iter()
+            .map(|&x| Action::new([x, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], 0.0))
+            .collect();
+        let at = sample_actions_at(&bump, &[0.5, 2.0, 7.0, -1.0], Interpolation::Cubic).unwrap();
+        assert_eq!(at[0].0[0], 0.6875);
+        // The end and positions beyond it are the last action; before the start the first.
+        assert_eq!(at[1], bump[2]);
+        assert_eq!(at[2], bump[2]);
+        assert_eq!(at[3], bump[0]);
+        assert!(sample_actions_at(&bump, &[f64::NAN], Interpolation::Cubic).is_err());
+        assert!(sample_actions_at(&[], &[0.0], Interpolation::Cubic).is_err());
+        // One action: every position is that action.
+        let one = line(1);
+        assert_eq!(
+            sample_actions_at(&one, &[0.0, 0.3], Interpolation::Cubic).unwrap(),
+            vec![one[0]; 2]
+        );
     }
 }

@@ -16,6 +16,7 @@ pub mod regress;
 pub mod replay;
 pub mod report;
 pub mod seal;
+pub mod speed_table;
 pub mod sweep;
 pub mod table;
 pub mod tasks;

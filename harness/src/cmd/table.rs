@@ -463,9 +463,10 @@ pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> 
     Ok((table, res))
 }
 
-/// `segbench table DIR [--timing]`: prints the Markdown table and writes the table files
-/// (with `--timing`, also the success / time table, [`super::timing_table`]).
-pub fn run(dir: &Path, timing: bool) -> Result<(), HarnessError> {
+/// `segbench table DIR [--timing] [--speed]`: prints the Markdown table and writes the
+/// table files (with `--timing`, also the success / time table, [`super::timing_table`];
+/// with `--speed`, the speed / DTE-branch diagnostics, [`super::speed_table`]).
+pub fn run(dir: &Path, timing: bool, speed: bool) -> Result<(), HarnessError> {
     let (table, res) = write_tables(dir)?;
     for s in &res.skipped {
         eprintln!("skipped {s}");
@@ -477,6 +478,14 @@ pub fn run(dir: &Path, timing: bool) -> Result<(), HarnessError> {
         println!(
             "wrote {}",
             dir.join(super::timing_table::TIMING_FILE).display()
+        );
+    }
+    if speed {
+        println!();
+        print!("{}", super::speed_table::write_speed(dir, &table, &res)?);
+        println!(
+            "wrote {}",
+            dir.join(super::speed_table::SPEED_FILE).display()
         );
     }
     println!(

@@ -25,19 +25,25 @@ const SPLIT: [(&str, &str); 4] = [
     ("total_ms", "total"),
 ];
 
-/// Sums of every `sum.*` / `n.*` counter over some episodes.
+/// Sums of every counter (`sum.*` / `n.*` telemetry, `branch.*`) over some episodes.
 #[derive(Debug, Default, Clone)]
-struct Sums(BTreeMap<String, f64>);
+pub(crate) struct Sums(BTreeMap<String, f64>);
 
 impl Sums {
-    fn add(&mut self, counters: &BTreeMap<String, f64>) {
+    /// Adds one episode's counters.
+    pub(crate) fn add(&mut self, counters: &BTreeMap<String, f64>) {
         for (k, v) in counters {
             *self.0.entry(k.clone()).or_default() += v;
         }
     }
 
+    /// The summed counter `key` (None when no episode had it).
+    pub(crate) fn get(&self, key: &str) -> Option<f64> {
+        self.0.get(key).copied()
+    }
+
     /// Mean of telemetry value `key` per reporting step.
-    fn mean(&self, key: &str) -> Option<f64> {
+    pub(crate) fn mean(&self, key: &str) -> Option<f64> {
         let s = self.0.get(&format!("sum.{key}"))?;
         let n = self.0.get(&format!("n.{key}")).copied().unwrap_or(0.0);
         (n > 0.0).then(|| s / n)

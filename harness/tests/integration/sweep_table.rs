@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use segbench::cmd::plot::{curves, default_curves, plot_sweep};
+use segbench::cmd::speed_table::speed_markdown;
 use segbench::cmd::table::{build_table, write_tables};
 use segbench::results::{
     load_results, write_plan, write_result, Aggregated, EvalInfo, PaperCell, ResolvedConfig,
@@ -284,6 +285,66 @@ fn demo_counts_split_rows_and_feed_curves() {
     for (p, w) in xs.iter().zip([(10.0, 0.2), (30.0, 0.6), (100.0, 0.9)]) {
         assert!(p.0 == w.0 && close(p.1, w.1), "{xs:?}");
     }
+}
+
+/// The speed table from hand-set telemetry counters and demo speeds: the policy's mean per
+/// phase pools every episode's sums, the demos' pool each model once weighted by steps,
+/// and branch shares divide by all control steps.
+#[test]
+fn speed_table_pools_phase_speeds_branches_and_demo_profiles() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = dir.path();
+    write_order_with(r, &[B], &["SegDiff"], vec![]);
+    for seed in [0u64, 1] {
+        write_eval(r, B, "SegDiff", 0, 50, seed, 1, 2, &[], 25);
+        let path = r
+            .join(B)
+            .join("SegDiff")
+            .join("demos50")
+            .join(format!("seed{seed}"))
+            .join(EVAL_INFO);
+        let mut info: EvalInfo =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        // Seed 0: 2 mm per step in q1 over 4 reports per episode; seed 1: 5 mm over 2.
+        // Discards: 2 per 10-step episode.
+        let (sum, n) = if seed == 0 { (0.008, 4.0) } else { (0.01, 2.0) };
+        for ep in &mut info.per_episode {
+            ep.counters = [
+                ("sum.speed_phase0".to_string(), sum),
+                ("n.speed_phase0".to_string(), n),
+                ("branch.discard".to_string(), 2.0),
+            ]
+            .into();
+        }
+        write_result(&path, &info).unwrap();
+        // The model's demos: 4 mm per step in q1 (seed 0: 10 steps, seed 1: 30 steps at 2).
+        let (mean, steps) = if seed == 0 { (0.004, 10) } else { (0.002, 30) };
+        let train = r.join("train").join(format!("{B}{seed}"));
+        std::fs::create_dir_all(&train).unwrap();
+        let ti = serde_json::json!({
+            "policy": "segdiff", "task": B, "demos": "d", "dataset_format": "segbench",
+            "import": null, "num_demos": 50, "dataset_sha256": "0", "seed": seed,
+            "profile": "quick", "config": {}, "train_s": 1.0, "weights": "w",
+            "summary": {"demo_speed": {"mean_m_per_step": [mean, 0.0, 0.0, 0.0],
+                                        "steps": [steps, 0, 0, 0]}},
+        });
+        std::fs::write(train.join("train_info.json"), ti.to_string()).unwrap();
+    }
+    let res = load_results(r).unwrap();
+    let t = build_table(&res.records, &res.tasks, &res.variants);
+    let md = speed_markdown(r, &t, &res).unwrap();
+    let row = md.lines().find(|l| l.starts_with("| SegDiff")).unwrap();
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    // Policy q1: (2 x 0.008 + 2 x 0.01) / (2 x 4 + 2 x 2) = 3 mm; demos: (0.04 + 0.06) /
+    // 40 = 2.5 mm; ratio 1.2. Later quarters report nothing.
+    assert_eq!(cells[3], "3.0 / 2.5 (1.20x)", "{md}");
+    assert_eq!(cells[4], "-", "{md}");
+    // Discard share: 8 of 40 steps; no other branch counted; 10 steps per episode.
+    assert_eq!(
+        cells[7..13],
+        ["0.0", "0.0", "0.0", "20.0", "0.0", "10"],
+        "{md}"
+    );
 }
 
 #[test]

@@ -18,6 +18,7 @@ use crate::diffusion::schedule::DiffusionConfig;
 use crate::diffusion::train::TrainConfig;
 use crate::nets::{NetConfig, TransformerConfig};
 use crate::segdiff::dte::DteMode;
+use crate::segdiff::time_aware::BufferUpdate;
 
 /// Which statistic of the training-set reconstruction RMSE is the DTE threshold delta.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -300,6 +301,13 @@ pub struct SegDiffConfig {
     pub recon: ReconConfig,
     /// Default inference settings stored with the checkpoint.
     pub inference: SegDiffInference,
+    /// How the action buffer advances after each control step: `literal` (the paper's,
+    /// default, every profile) or `time_aware` (a departure, issue 15's L study: the model
+    /// also predicts each point's time-to-go and the buffer is cut one control step ahead;
+    /// [`crate::segdiff::time_aware`]). A training setting: it adds a channel to the
+    /// trajectories the model learns.
+    #[serde(skip_serializing_if = "BufferUpdate::is_literal")]
+    pub buffer_update: BufferUpdate,
 }
 
 impl Default for SegDiffConfig {
@@ -336,6 +344,7 @@ impl SegDiffConfig {
             train_steps: 100_000,
             recon: ReconConfig::default(),
             inference: SegDiffInference::default(),
+            buffer_update: BufferUpdate::Literal,
         }
     }
 
@@ -375,6 +384,17 @@ impl SegDiffConfig {
         c.train_steps = 6000;
         c.inference.settle_steps = 5;
         c
+    }
+
+    /// The fields that shape the STM training samples.
+    pub fn stm_shape(&self) -> crate::segdiff::samples::StmShape<'_> {
+        crate::segdiff::samples::StmShape {
+            n_obs_steps: self.n_obs_steps,
+            interp_len: self.interp_len,
+            interpolation: self.interpolation,
+            keypose: &self.keypose,
+            buffer_update: self.buffer_update,
+        }
     }
 
     /// Checks every field, naming the bad value.

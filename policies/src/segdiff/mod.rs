@@ -9,12 +9,15 @@ pub mod model;
 pub mod policy;
 pub mod recon;
 pub mod samples;
+pub mod speed;
+pub mod time_aware;
 
 pub use config::{DeltaSpec, ReconConfig, ReconStats, SegDiffConfig, SegDiffInference};
 pub use dte::{Branch, DteMode};
 pub use model::{train_segdiff, SegDiffMeta, SegDiffModel, POLICY_NAME};
 pub use policy::SegDiffPolicy;
 pub use samples::build_segdiff_samples;
+pub use time_aware::BufferUpdate;
 
 use crate::api::{entry, PolicyEntry};
 

@@ -15,15 +15,16 @@ use segbench_core::ObsLayout;
 use std::path::Path;
 
 use crate::api::{LoadData, ModelCard, RegisteredModel, TrainData, Trained};
-use crate::codec::ENC_DIM;
 use crate::common::error::{EngineError, Result};
 use crate::common::params::ParamStore;
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
+use crate::samples::episode_keyposes;
 use crate::samples::SampleSet;
 use crate::segdiff::config::{ReconStats, SegDiffConfig, SegDiffInference};
 use crate::segdiff::policy::SegDiffPolicy;
 use crate::segdiff::recon::{InferenceRecon, ReconSource};
 use crate::segdiff::samples::build_segdiff_samples;
+use crate::segdiff::speed::PhaseSpeeds;
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
 pub const POLICY_NAME: &str = "segdiff";
@@ -50,6 +51,10 @@ pub struct SegDiffMeta {
     pub train_samples: usize,
     /// Mean loss over the last reporting window.
     pub final_loss: f32,
+    /// The demonstrations' commanded speed per segment phase (the L study's reference,
+    /// [`crate::segdiff::speed`]); absent in checkpoints written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demo_speed: Option<PhaseSpeeds>,
 }
 
 /// A trained SegDiff model.
@@ -93,15 +98,8 @@ pub fn training_samples(
     episodes: &[crate::samples::TrainEpisode],
     layout: &ObsLayout,
 ) -> Result<SampleSet> {
-    build_segdiff_samples(
-        episodes,
-        cfg.n_obs_steps,
-        cfg.interp_len,
-        cfg.interpolation,
-        &cfg.keypose,
-        layout,
-    )
-    .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))
+    build_segdiff_samples(episodes, cfg.stm_shape(), layout)
+        .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))
 }
 
 /// Trains SegDiff on `episodes`.
@@ -113,6 +111,14 @@ pub fn train_segdiff(
     let device = data.device;
     cfg.validate()?;
     let samples = training_samples(cfg, data.episodes, data.obs_layout)?;
+    let keys = episode_keyposes(data.episodes, data.obs_layout, &cfg.keypose)
+        .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))?;
+    let demo_speed = PhaseSpeeds::of_demos(
+        data.episodes
+            .iter()
+            .zip(&keys)
+            .map(|(ep, k)| (&ep.actions[..], &k[..])),
+    );
     let mut last_loss = f32::NAN;
     let model = CondModel::train(
         &samples,
@@ -151,6 +157,7 @@ pub fn train_segdiff(
         dataset_hash: data.dataset_hash.to_string(),
         train_samples: samples.n,
         final_loss: last_loss,
+        demo_speed: Some(demo_speed),
     };
     Ok((
         SegDiffModel {
@@ -190,7 +197,11 @@ pub fn reconstruction_rmse(
         }
         model.spec.act_norm.normalize_slice(&mut x)?;
         let b = chunk.len();
-        let x0 = Tensor::from_vec(x.clone(), (b, samples.horizon, ENC_DIM), model.device())?;
+        let x0 = Tensor::from_vec(
+            x.clone(),
+            (b, samples.horizon, samples.point_dim()),
+            model.device(),
+        )?;
         let cond = model.cond_tensor(&c)?;
         let noise = model.invert(&x0, &cond, inversion_steps)?;
         let rec = model.sample(&noise, &cond, sampling_steps)?;
@@ -246,6 +257,7 @@ impl RegisteredModel for SegDiffModel {
                 "train_samples": self.meta.train_samples,
                 "final_loss": self.meta.final_loss,
                 "recon": self.meta.recon,
+                "demo_speed": self.meta.demo_speed,
             }),
         }
     }

@@ -14,7 +14,12 @@
 //!    `tau_rand` and `tau_prior`;
 //! 4. combine per slot with Eq. (dte) ([`crate::segdiff::dte::combine`]);
 //! 5. execute the first `n_exec` actions and resample the remainder to L as `b_{t+1}`
-//!    (cubic / linear translation and slerp, the training interpolation).
+//!    (cubic / linear translation and slerp, the training interpolation); with
+//!    `buffer_update = "time_aware"` cut the trajectory at `n_exec` control steps instead,
+//!    by its predicted time-to-go ([`crate::segdiff::time_aware`]).
+//!
+//! Every predicted step also reports the commanded speed in its segment phase
+//! ([`crate::segdiff::speed`]) as telemetry.
 //!
 //! Slot `i` draws its noise from a ChaCha8 stream seeded by the episode seed, so a slot's
 //! actions do not depend on which other slots share the batch.
@@ -29,7 +34,7 @@ use rand_chacha::ChaCha8Rng;
 use segbench_core::traj::resample_actions;
 use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
-use crate::codec::{decode_all, encode_all, ENC_DIM};
+use crate::codec::{decode_all, encode_all};
 use crate::common::error::{EngineError, Result};
 use crate::common::random::randn;
 use crate::common::slots::{slot_policy, SlotState, Slots};
@@ -37,12 +42,19 @@ use crate::segdiff::config::SegDiffInference;
 use crate::segdiff::dte::{combine, Branch};
 use crate::segdiff::model::{SegDiffModel, POLICY_NAME};
 use crate::segdiff::recon::InferenceRecon;
+use crate::segdiff::speed;
+use crate::segdiff::time_aware::{
+    advance, duration_estimate, split_time_to_go, with_time_to_go, BufferUpdate,
+};
 
 #[derive(Debug)]
 struct Slot {
     rng: ChaCha8Rng,
-    /// `b_t`, normalised, `L * ENC_DIM` values.
+    /// `b_t`, normalised, `L * point_dim` values (the pose encoding, plus the time-to-go
+    /// channel with the time-aware update).
     buffer: Option<Vec<f32>>,
+    /// The command the current segment started from (the speed diagnostics' phase origin).
+    segment_start: Option<[f32; 3]>,
     /// Keypose (unnormalised) the buffer ends at.
     keypose: Option<Action>,
     /// Actions decided but not yet executed (n_exec > 1).
@@ -63,6 +75,7 @@ impl Slot {
         Slot {
             rng: ChaCha8Rng::seed_from_u64(seed),
             buffer: None,
+            segment_start: None,
             keypose: None,
             queue: VecDeque::new(),
             hold: None,
@@ -81,6 +94,18 @@ impl SlotState for Slot {
     fn telemetry(&self) -> &Telemetry {
         &self.telemetry
     }
+}
+
+/// What step 5 of the module header produces for one slot.
+struct NextBuffer {
+    /// The chosen trajectory's L poses.
+    actions: Vec<Action>,
+    /// The actions of the next `n_exec` control steps.
+    executed: Vec<Action>,
+    /// `b_{t+1}`, normalised.
+    next: Vec<f32>,
+    /// The predicted remaining duration (time-aware update only).
+    duration: Option<f32>,
 }
 
 /// A keypose executed after its segment ended (module header, step 1).
@@ -214,12 +239,50 @@ impl SegDiffPolicy {
         &self.model
     }
 
-    /// A normalised `L x ENC_DIM` trajectory (a buffer or a denoised sample) as actions.
-    fn decode_normalized(&self, traj: &[f32]) -> Result<Vec<Action>> {
+    /// A normalised trajectory (a buffer or a denoised sample) as actions, and its
+    /// predicted remaining duration (control steps) with the time-aware update.
+    fn decode_normalized(&self, traj: &[f32]) -> Result<(Vec<Action>, Option<f32>)> {
         let mut t = traj.to_vec();
         self.model.model.spec.act_norm.unnormalize_slice(&mut t)?;
-        decode_all(&t)
-            .map_err(|e| EngineError::invalid("predicted trajectory", e, "decodable actions"))
+        let (pose, duration) = match self.model.meta.config.buffer_update {
+            BufferUpdate::Literal => (t, None),
+            BufferUpdate::TimeAware => {
+                let (pose, tau) = split_time_to_go(&t);
+                (pose, Some(duration_estimate(&tau)))
+            }
+        };
+        let actions = decode_all(&pose)
+            .map_err(|e| EngineError::invalid("predicted trajectory", e, "decodable actions"))?;
+        Ok((actions, duration))
+    }
+
+    /// Step 5 of the module header for a chosen (normalised) trajectory: its actions, the
+    /// `n_exec` to execute, the next buffer (normalised) and the predicted duration.
+    fn next_buffer(&self, traj: &[f32]) -> Result<NextBuffer> {
+        let cfg = &self.model.meta.config;
+        let l = cfg.interp_len;
+        let (actions, duration) = self.decode_normalized(traj)?;
+        let n_exec = self.inference.n_exec.min(actions.len() - 1);
+        let bad = |e| EngineError::invalid("buffer resampling", e, "finite actions");
+        let (executed, mut next) = match duration {
+            None => {
+                let rest = &actions[n_exec..];
+                let resampled = resample_actions(rest, l, cfg.interpolation).map_err(bad)?;
+                (actions[..n_exec].to_vec(), encode_all(&resampled))
+            }
+            Some(d) => {
+                let a = advance(&actions, d, n_exec, cfg.interpolation).map_err(bad)?;
+                let next = with_time_to_go(&encode_all(&a.next), a.next_duration);
+                (a.executed, next)
+            }
+        };
+        self.model.model.spec.act_norm.normalize_slice(&mut next)?;
+        Ok(NextBuffer {
+            actions,
+            executed,
+            next,
+            duration,
+        })
     }
 
     /// Has the slot's end effector reached its keypose (segment end)? The paper's rule
@@ -285,7 +348,8 @@ impl SegDiffPolicy {
     fn step_batch(&mut self, obs: &[ObsHistory]) -> Result<Vec<Action>> {
         let cfg = self.model.meta.config.clone();
         let l = cfg.interp_len;
-        let tdim = l * ENC_DIM;
+        let pdim = self.model.model.spec.shape.action_dim;
+        let tdim = l * pdim;
         let h = cfg.n_obs_steps;
         let mode = self.inference.mode;
         let dev: Device = self.model.model.device().clone();
@@ -349,7 +413,7 @@ impl SegDiffPolicy {
                 for &j in &prior_rows {
                     bufs.extend_from_slice(self.slots[predict[j]].buffer.as_deref().unwrap_or(&[]));
                 }
-                let x0 = Tensor::from_vec(bufs, (prior_rows.len(), l, ENC_DIM), &dev)?;
+                let x0 = Tensor::from_vec(bufs, (prior_rows.len(), l, pdim), &dev)?;
                 let idx = Tensor::from_vec(
                     prior_rows.iter().map(|&j| j as u32).collect::<Vec<_>>(),
                     prior_rows.len(),
@@ -371,7 +435,7 @@ impl SegDiffPolicy {
                 let mut noise = Vec::with_capacity(rand_rows.len());
                 for &j in &rand_rows {
                     let slot = &mut self.slots[predict[j]];
-                    noise.push(randn(&mut slot.rng, &[1, l, ENC_DIM], &dev)?);
+                    noise.push(randn(&mut slot.rng, &[1, l, pdim], &dev)?);
                     row_cond.push(j as u32);
                 }
                 parts.push(Tensor::cat(&noise, 0)?);
@@ -415,7 +479,7 @@ impl SegDiffPolicy {
                         if let Some(traj) = traj {
                             plans.push(PlannedTrajectory {
                                 name: name.to_string(),
-                                actions: self.decode_normalized(traj)?,
+                                actions: self.decode_normalized(traj)?.0,
                             });
                         }
                     }
@@ -430,30 +494,43 @@ impl SegDiffPolicy {
                 )
                 .map_err(|e| EngineError::invalid("DTE inputs", e, "consistent trajectories"))?;
                 let t0 = Instant::now();
-                let mut traj = o.trajectory;
-                self.model
-                    .model
-                    .spec
-                    .act_norm
-                    .unnormalize_slice(&mut traj)?;
-                let actions = decode_all(&traj).map_err(|e| {
-                    EngineError::invalid("predicted trajectory", e, "decodable actions")
-                })?;
-                let n_exec = self.inference.n_exec.min(actions.len() - 1);
-                let rest = &actions[n_exec..];
-                let resampled = resample_actions(rest, l, cfg.interpolation)
-                    .map_err(|e| EngineError::invalid("buffer resampling", e, "finite actions"))?;
-                let mut next = encode_all(&resampled);
-                self.model.model.spec.act_norm.normalize_slice(&mut next)?;
+                let NextBuffer {
+                    actions,
+                    executed,
+                    next,
+                    duration,
+                } = self.next_buffer(&o.trajectory)?;
                 interp_ms += t0.elapsed().as_secs_f64() * 1e3;
                 let slot = &mut self.slots[i];
-                slot.keypose = actions.last().copied();
-                slot.buffer = Some(next);
-                slot.queue.extend(actions[..n_exec].iter().copied());
+                let keypose = actions.last().copied();
+                if o.branch == Branch::NoBuffer || slot.segment_start.is_none() {
+                    slot.segment_start = slot
+                        .last_action
+                        .or(executed.first().copied())
+                        .map(|a| a.pos());
+                }
                 let mut t = Telemetry {
                     branch: Some(o.branch.name().to_string()),
                     ..Default::default()
                 };
+                if let (Some(start), Some(k), Some(prev), Some(now)) = (
+                    slot.segment_start,
+                    keypose,
+                    slot.last_action,
+                    executed.first(),
+                ) {
+                    let b = speed::bin(speed::phase(start, k.pos(), now.pos()));
+                    t.values.insert(
+                        speed::telemetry_key(b),
+                        f64::from(speed::step_length(&prev, now)),
+                    );
+                }
+                if let Some(d) = duration {
+                    t.values.insert("duration_steps".into(), f64::from(d));
+                }
+                slot.keypose = keypose;
+                slot.buffer = Some(next);
+                slot.queue.extend(executed);
                 if detail {
                     plans.push(PlannedTrajectory {
                         name: "executed".to_string(),

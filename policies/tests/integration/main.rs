@@ -7,3 +7,4 @@ mod diffusion_nets;
 mod diffusion_train;
 mod policy_conformance;
 mod segdiff_recon;
+mod segdiff_time_aware;

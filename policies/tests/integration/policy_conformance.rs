@@ -55,8 +55,15 @@ fn episode(i: usize) -> TrainEpisode {
     TrainEpisode { obs: o, actions: a }
 }
 
-/// Extra `(policy, profile)` cases of the conformance checks.
-const EXTRA_PROFILES: &[(&str, &str)] = &[("dp", "quick_awe")];
+/// Training overrides of a conformance case, `(key, value)`.
+type Sets = &'static [(&'static str, &'static str)];
+
+/// Extra `(policy, profile, sets)` cases of the conformance checks.
+const EXTRA_PROFILES: &[(&str, &str, Sets)] = &[
+    ("dp", "quick_awe", &[]),
+    // SegDiff's time-aware buffer update adds a channel to the trajectories it models.
+    ("segdiff", "quick", &[("buffer_update", "time_aware")]),
+];
 
 struct Trained {
     _dir: tempfile::TempDir,
@@ -78,16 +85,20 @@ fn trained() -> &'static Trained {
         let mut weights = Vec::new();
         // Every registered policy at its `quick` profile, plus the profiles that change how
         // a policy trains (DP+AWE relabels the demos with AWE waypoints).
-        let cases = POLICIES.iter().map(|p| (p, "quick")).chain(
-            EXTRA_PROFILES
-                .iter()
-                .map(|&(name, profile)| (registry::lookup(name).expect("registered"), profile)),
-        );
-        for (p, profile) in cases {
+        let none: Sets = &[];
+        let cases = POLICIES
+            .iter()
+            .map(|p| (p, "quick", none))
+            .chain(EXTRA_PROFILES.iter().map(|&(name, profile, extra)| {
+                (registry::lookup(name).expect("registered"), profile, extra)
+            }));
+        for (i, (p, profile, extra)) in cases.enumerate() {
             let out = dir
                 .path()
-                .join(format!("{}-{profile}", p.name))
+                .join(format!("{i}-{}-{profile}", p.name))
                 .join("model.safetensors");
+            let mut sets = sets.clone();
+            sets.extend(extra.iter().map(|&(k, v)| (k.to_string(), v.to_string())));
             std::fs::create_dir_all(out.parent().unwrap()).unwrap();
             let req = TrainRequest {
                 data: TrainData {

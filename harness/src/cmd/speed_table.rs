@@ -1,0 +1,198 @@
+//! `segbench table DIR --speed`: the speed and DTE-branch diagnostics of issue 15's L study,
+//! one line per row of the success table. Per quarter of a segment (phase, see
+//! `segbench_policies::segdiff::speed`): the policy's mean commanded speed over its
+//! rollouts beside the demonstrations' (from each model's `train_info.json`), and their
+//! ratio, so a buffer that runs ahead far from the keypose (ratio > 1 in the first
+//! quarters) or crawls near it (ratio < 1 in the last) shows directly. Then the share of
+//! control steps per DTE branch and keypose step, and the mean episode length.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use segbench_policies::segdiff::speed::{telemetry_key, PhaseSpeeds, PHASE_BINS};
+
+use super::table::{format_avg, Table};
+use super::timing_table::Sums;
+use crate::atomic::write_atomic;
+use crate::error::HarnessError;
+use crate::results::{read_result, EvalInfo, SweepResults, TrainInfo, EVAL_INFO, TRAIN_INFO};
+
+/// Written beside table.md.
+pub const SPEED_FILE: &str = "speed.md";
+
+/// Branch counters shown (SegDiff's telemetry), in column order, with their headers.
+const BRANCHES: [(&str, &str); 5] = [
+    ("no_buffer", "new"),
+    ("blend_rand", "rand"),
+    ("blend_prior", "prior"),
+    ("discard", "discard"),
+    ("keypose", "keypose"),
+];
+
+/// What one row pools: the rollouts' counters, episode lengths, and the demos' speeds.
+#[derive(Debug, Default)]
+struct RowStats {
+    sums: Sums,
+    episodes: usize,
+    steps: usize,
+    demo_sum: [f64; PHASE_BINS],
+    demo_steps: [u64; PHASE_BINS],
+    trained: BTreeMap<String, ()>,
+}
+
+impl RowStats {
+    fn add_demo(&mut self, s: &PhaseSpeeds) {
+        for b in 0..PHASE_BINS {
+            self.demo_sum[b] += s.mean_m_per_step[b] * s.steps[b] as f64;
+            self.demo_steps[b] += s.steps[b];
+        }
+    }
+
+    fn demo_mean(&self, b: usize) -> Option<f64> {
+        (self.demo_steps[b] > 0).then(|| self.demo_sum[b] / self.demo_steps[b] as f64)
+    }
+
+    fn branch_share(&self, name: &str) -> Option<f64> {
+        if self.steps == 0 {
+            return None;
+        }
+        let n = self.sums.get(&format!("branch.{name}")).unwrap_or(0.0);
+        Some(100.0 * n / self.steps as f64)
+    }
+}
+
+/// The demos' phase speeds a model recorded (None for checkpoints without them).
+fn demo_speed(root: &Path, train_dir: &str) -> Result<Option<PhaseSpeeds>, HarnessError> {
+    let path = root.join(train_dir).join(TRAIN_INFO);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let info: TrainInfo = read_result(&path)?;
+    match info.summary.get("demo_speed") {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(v) => serde_json::from_value(v.clone())
+            .map(Some)
+            .map_err(|e| HarnessError::Format {
+                path: path.display().to_string(),
+                message: format!("summary.demo_speed: {e}"),
+            }),
+    }
+}
+
+/// The diagnostics table of `table` (rows in its order) from the evaluations of `res`.
+pub fn speed_markdown(
+    root: &Path,
+    table: &Table,
+    res: &SweepResults,
+) -> Result<String, HarnessError> {
+    let mut rows: BTreeMap<(String, usize), RowStats> = BTreeMap::new();
+    for r in &res.records {
+        let info: EvalInfo = read_result(&root.join(&r.dir).join(EVAL_INFO))?;
+        let s = rows
+            .entry((r.job.variant.clone(), r.job.n_demos))
+            .or_default();
+        for ep in &info.per_episode {
+            s.sums.add(&ep.counters);
+            s.episodes += 1;
+            s.steps += ep.steps;
+        }
+        // Each model's demos once, however many evaluations reuse it.
+        if s.trained.insert(r.job.train_dir.clone(), ()).is_none() {
+            if let Some(d) = demo_speed(root, &r.job.train_dir)? {
+                s.add_demo(&d);
+            }
+        }
+    }
+    let mut md = String::from("| Method | Avg |");
+    for b in 0..PHASE_BINS {
+        md.push_str(&format!(" speed q{} |", b + 1));
+    }
+    for (_, h) in BRANCHES {
+        md.push_str(&format!(" {h} % |"));
+    }
+    md.push_str(" steps / ep. |\n|---|---:|");
+    for _ in 0..PHASE_BINS + BRANCHES.len() + 1 {
+        md.push_str("---:|");
+    }
+    md.push('\n');
+    for row in &table.rows {
+        let empty = RowStats::default();
+        let s = rows
+            .get(&(row.variant.clone(), row.n_demos))
+            .unwrap_or(&empty);
+        md.push_str(&format!(
+            "| {} | {} |",
+            row.label,
+            row.avg
+                .as_ref()
+                .map(format_avg)
+                .unwrap_or_else(|| "-".into())
+        ));
+        for b in 0..PHASE_BINS {
+            let ours = s.sums.mean(&telemetry_key(b));
+            md.push_str(&match (ours, s.demo_mean(b)) {
+                (Some(o), Some(d)) if d > 0.0 => {
+                    format!(" {:.1} / {:.1} ({:.2}x) |", o * 1e3, d * 1e3, o / d)
+                }
+                (Some(o), _) => format!(" {:.1} / - |", o * 1e3),
+                (None, Some(d)) => format!(" - / {:.1} |", d * 1e3),
+                (None, None) => " - |".to_string(),
+            });
+        }
+        for (name, _) in BRANCHES {
+            match s.branch_share(name) {
+                Some(p) => md.push_str(&format!(" {p:.1} |")),
+                None => md.push_str(" - |"),
+            }
+        }
+        if s.episodes > 0 {
+            md.push_str(&format!(" {:.0} |\n", s.steps as f64 / s.episodes as f64));
+        } else {
+            md.push_str(" - |\n");
+        }
+    }
+    md.push_str(
+        "\nSpeed qN: mean commanded end-effector step (mm per control step) in the N-th quarter \
+         of a segment (phase = 1 - distance to the keypose / the segment's start distance), \
+         policy rollouts / demonstrations (ratio). The policy's phase is taken against the \
+         keypose it predicts; its steps are those it predicts (keypose holds excluded); the \
+         demos' are every frame of their segments. Branch %: share of all control steps \
+         (new: a segment's first prediction; keypose: keypose execution at arrival). Pooled \
+         over the row's tasks, seeds and episodes; `-`: not reported (non-SegDiff policies, \
+         checkpoints from before the diagnostics).\n",
+    );
+    Ok(md)
+}
+
+/// Writes `speed.md` into `root` and returns its text.
+pub fn write_speed(root: &Path, table: &Table, res: &SweepResults) -> Result<String, HarnessError> {
+    let md = speed_markdown(root, table, res)?;
+    write_atomic(&root.join(SPEED_FILE), md.as_bytes())?;
+    Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn demo_means_pool_by_steps_and_shares_count_every_step() {
+        let mut s = RowStats::default();
+        s.add_demo(&PhaseSpeeds {
+            mean_m_per_step: [0.01, 0.02, 0.0, 0.0],
+            steps: [10, 10, 0, 0],
+        });
+        s.add_demo(&PhaseSpeeds {
+            mean_m_per_step: [0.04, 0.02, 0.0, 0.0],
+            steps: [30, 10, 0, 0],
+        });
+        assert!((s.demo_mean(0).unwrap() - 0.0325).abs() < 1e-12);
+        assert_eq!(s.demo_mean(2), None);
+        assert_eq!(s.branch_share("discard"), None);
+        s.steps = 200;
+        let c: BTreeMap<String, f64> = [("branch.discard".to_string(), 50.0)].into();
+        s.sums.add(&c);
+        assert_eq!(s.branch_share("discard"), Some(25.0));
+        assert_eq!(s.branch_share("blend_rand"), Some(0.0));
+    }
+}
