@@ -53,8 +53,11 @@ struct Slot {
     /// `b_t`, normalised, `L * point_dim` values (the pose encoding, plus the time-to-go
     /// channel with the time-aware update).
     buffer: Option<Vec<f32>>,
-    /// The command the current segment started from (the speed diagnostics' phase origin).
+    /// Where the end effector was when the current segment started (the speed
+    /// diagnostics' phase origin).
     segment_start: Option<[f32; 3]>,
+    /// How far the end effector moved since the previous step (the speed diagnostics).
+    last_step: Option<f32>,
     /// Keypose (unnormalised) the buffer ends at.
     keypose: Option<Action>,
     /// Actions decided but not yet executed (n_exec > 1).
@@ -76,6 +79,7 @@ impl Slot {
             rng: ChaCha8Rng::seed_from_u64(seed),
             buffer: None,
             segment_start: None,
+            last_step: None,
             keypose: None,
             queue: VecDeque::new(),
             hold: None,
@@ -364,6 +368,7 @@ impl SegDiffPolicy {
             let p = &current.state[self.eef_pos.clone()];
             let eef = [p[0], p[1], p[2]];
             let slot = &mut self.slots[i];
+            slot.last_step = slot.last_eef.map(|prev| dist3(prev, eef));
             slot.still_steps = match slot.last_eef {
                 Some(prev) if dist3(prev, eef) < SETTLE_EPS => slot.still_steps + 1,
                 _ => 0,
@@ -504,26 +509,17 @@ impl SegDiffPolicy {
                 let slot = &mut self.slots[i];
                 let keypose = actions.last().copied();
                 if o.branch == Branch::NoBuffer || slot.segment_start.is_none() {
-                    slot.segment_start = slot
-                        .last_action
-                        .or(executed.first().copied())
-                        .map(|a| a.pos());
+                    slot.segment_start = slot.last_eef;
                 }
                 let mut t = Telemetry {
                     branch: Some(o.branch.name().to_string()),
                     ..Default::default()
                 };
-                if let (Some(start), Some(k), Some(prev), Some(now)) = (
-                    slot.segment_start,
-                    keypose,
-                    slot.last_action,
-                    executed.first(),
-                ) {
-                    let b = speed::bin(speed::phase(start, k.pos(), now.pos()));
-                    t.values.insert(
-                        speed::telemetry_key(b),
-                        f64::from(speed::step_length(&prev, now)),
-                    );
+                if let (Some(start), Some(k), Some(now), Some(step)) =
+                    (slot.segment_start, keypose, slot.last_eef, slot.last_step)
+                {
+                    let b = speed::bin(speed::phase(start, k.pos(), now));
+                    t.values.insert(speed::telemetry_key(b), f64::from(step));
                 }
                 if let Some(d) = duration {
                     t.values.insert("duration_steps".into(), f64::from(d));

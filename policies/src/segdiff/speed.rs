@@ -1,15 +1,18 @@
-//! Speed diagnostics per segment phase: how fast the commanded end-effector position moves
-//! at each stage of a segment, for the demonstrations and for the policy's rollouts (issue
-//! 15's L study: does the buffer run ahead of the demos far from the keypose and crawl near
-//! it?).
+//! Speed diagnostics per segment phase: how fast the end effector moves at each stage of a
+//! segment, for the demonstrations and for the policy's rollouts (issue 15's L study: does
+//! the buffer run ahead of the demos far from the keypose and crawl near it?).
 //!
-//! A segment's phase at a commanded position `p` is `1 - |p - k| / |s - k|` clamped to
-//! [0, 1], with `s` the command at the segment's start and `k` its keypose: 0 at the start,
-//! 1 on the keypose. The speed of a step is the distance between consecutive commands
-//! (metres per control step). Demos: every frame after a segment's start up to its keypose
-//! (segments as in STM). Rollouts: every step the policy predicts (keypose holds excluded),
-//! the phase taken against the keypose the policy itself predicts; each is reported as
-//! telemetry value `speed_phase{b}` so the evaluation's counters hold the per-bin means.
+//! A segment's phase at an observed end-effector position `p` is `1 - |p - k| / |s - k|`
+//! clamped to [0, 1], with `s` the end effector at the segment's start and `k` the
+//! keypose's commanded position: 0 at the start, 1 on the keypose. The speed of a step is
+//! the distance the observed end effector moved since the previous step (metres per control
+//! step). Observed positions, not commands: a sampled command jitters from step to step
+//! (each prediction starts from fresh noise), and the controller filters that out, so the
+//! commands' step lengths measure jitter as much as progress. Demos: every frame after a
+//! segment's start up to its keypose (segments as in STM). Rollouts: every step the policy
+//! predicts (keypose holds excluded), the phase taken against the keypose the policy itself
+//! predicts; each is reported as telemetry value `speed_phase{b}` so the evaluation's
+//! counters hold the per-bin means.
 
 use serde::{Deserialize, Serialize};
 
@@ -27,8 +30,8 @@ fn dist(a: [f32; 3], b: [f32; 3]) -> f32 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-/// Phase of command `p` in the segment from `start` to `keypose` (module header); a segment
-/// that starts on its keypose (a gripper-only segment) is all phase 1.
+/// Phase of position `p` in the segment from `start` to `keypose` (module header); a
+/// segment that starts on its keypose (a gripper-only segment) is all phase 1.
 pub fn phase(start: [f32; 3], keypose: [f32; 3], p: [f32; 3]) -> f32 {
     let total = dist(start, keypose);
     if total < 1e-6 {
@@ -42,9 +45,9 @@ pub fn bin(phase: f32) -> usize {
     ((phase * PHASE_BINS as f32) as usize).min(PHASE_BINS - 1)
 }
 
-/// Distance between two commands' positions (metres).
-pub fn step_length(prev: &Action, now: &Action) -> f32 {
-    dist(prev.pos(), now.pos())
+/// Distance between two positions (metres).
+pub fn step_length(prev: [f32; 3], now: [f32; 3]) -> f32 {
+    dist(prev, now)
 }
 
 /// Mean commanded speed per phase bin.
@@ -57,23 +60,26 @@ pub struct PhaseSpeeds {
 }
 
 impl PhaseSpeeds {
-    /// The demonstrations' speeds: `keyposes[i]` are episode `i`'s keypose frames (as STM
-    /// segments them: the first segment starts at frame 0, each later one at the previous
-    /// keypose).
-    pub fn of_demos<'a>(episodes: impl IntoIterator<Item = (&'a [Action], &'a [usize])>) -> Self {
+    /// The demonstrations' speeds. Per episode: the observed end-effector position of every
+    /// frame, the actions, and the keypose frames (as STM segments them: the first segment
+    /// starts at frame 0, each later one at the previous keypose).
+    pub fn of_demos<'a>(
+        episodes: impl IntoIterator<Item = (&'a [[f32; 3]], &'a [Action], &'a [usize])>,
+    ) -> Self {
         let mut sum = [0.0f64; PHASE_BINS];
         let mut steps = [0u64; PHASE_BINS];
-        for (actions, keys) in episodes {
+        for (eef, actions, keys) in episodes {
+            let frames = eef.len().min(actions.len());
             let mut start = 0usize;
             for &k in keys {
-                if k >= actions.len() || k <= start {
+                if k >= frames || k <= start {
                     start = start.max(k);
                     continue;
                 }
-                let (s, kp) = (actions[start].pos(), actions[k].pos());
+                let kp = actions[k].pos();
                 for t in start + 1..=k {
-                    let b = bin(phase(s, kp, actions[t].pos()));
-                    sum[b] += f64::from(step_length(&actions[t - 1], &actions[t]));
+                    let b = bin(phase(eef[start], kp, eef[t]));
+                    sum[b] += f64::from(step_length(eef[t - 1], eef[t]));
                     steps[b] += 1;
                 }
                 start = k;
@@ -116,7 +122,8 @@ mod tests {
         // gripper-only segment (no motion, all phase 1). Binary fractions keep it exact.
         let xs = [0.0, 0.5, 0.8125, 0.9375, 1.0, 1.0];
         let acts: Vec<Action> = xs.iter().map(|&x| at(x)).collect();
-        let s = PhaseSpeeds::of_demos([(&acts[..], &[4usize, 5][..])]);
+        let eef: Vec<[f32; 3]> = acts.iter().map(|a| a.pos()).collect();
+        let s = PhaseSpeeds::of_demos([(&eef[..], &acts[..], &[4usize, 5][..])]);
         // Phases of the commands: 0.5, 0.8125, 0.9375, 1 (bins 2, 3, 3, 3) and 1 (bin 3).
         assert_eq!(s.steps, [0, 0, 1, 4]);
         assert_eq!(s.mean_m_per_step[2], 0.5);
