@@ -1,12 +1,15 @@
 //! `segbench table DIR --speed`: the speed and DTE-branch diagnostics of issue 15's L study,
 //! one line per row of the success table. Per quarter of a segment (phase, see
-//! `segbench_policies::segdiff::speed`): the policy's mean commanded speed over its
-//! rollouts beside the demonstrations' (from each model's `train_info.json`), and their
-//! ratio, so a buffer that runs ahead far from the keypose (ratio > 1 in the first
-//! quarters) or crawls near it (ratio < 1 in the last) shows directly. Then the share of
-//! control steps per DTE branch and keypose step, and the mean episode length.
+//! `segbench_policies::segdiff::speed`): the end effector's mean speed over the policy's
+//! rollouts beside the demonstrations' and their ratio, so a buffer that runs ahead far
+//! from the keypose (ratio > 1 in the first quarters) or crawls near it (ratio < 1 in the
+//! last) shows directly. Then the share of control steps per DTE branch and keypose step,
+//! and the mean episode length. The demos' profile depends only on the dataset and the
+//! keypose extraction, so it is taken once per (dataset key, keypose config) from any model
+//! of the sweep trained on that pair (its `train_info.json`) and pooled over the datasets
+//! of a row's cells.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use segbench_policies::segdiff::speed::{telemetry_key, PhaseSpeeds, PHASE_BINS};
@@ -29,6 +32,9 @@ const BRANCHES: [(&str, &str); 5] = [
     ("keypose", "keypose"),
 ];
 
+/// A dataset as the demos' profile sees it: its collect key and the keypose config.
+type DemoKey = (String, String);
+
 /// What one row pools: the rollouts' counters, episode lengths, and the demos' speeds.
 #[derive(Debug, Default)]
 struct RowStats {
@@ -37,7 +43,7 @@ struct RowStats {
     steps: usize,
     demo_sum: [f64; PHASE_BINS],
     demo_steps: [u64; PHASE_BINS],
-    trained: BTreeMap<String, ()>,
+    datasets: BTreeSet<DemoKey>,
 }
 
 impl RowStats {
@@ -86,8 +92,22 @@ pub fn speed_markdown(
     res: &SweepResults,
 ) -> Result<String, HarnessError> {
     let mut rows: BTreeMap<(String, usize), RowStats> = BTreeMap::new();
+    let mut demos: BTreeMap<DemoKey, PhaseSpeeds> = BTreeMap::new();
+    let mut read_models = BTreeSet::new();
     for r in &res.records {
         let info: EvalInfo = read_result(&root.join(&r.dir).join(EVAL_INFO))?;
+        let key: DemoKey = (
+            r.job.collect_key.clone(),
+            r.train_config
+                .get("keypose")
+                .map(|k| k.to_string())
+                .unwrap_or_default(),
+        );
+        if !demos.contains_key(&key) && read_models.insert(r.job.train_dir.clone()) {
+            if let Some(d) = demo_speed(root, &r.job.train_dir)? {
+                demos.insert(key.clone(), d);
+            }
+        }
         let s = rows
             .entry((r.job.variant.clone(), r.job.n_demos))
             .or_default();
@@ -96,10 +116,12 @@ pub fn speed_markdown(
             s.episodes += 1;
             s.steps += ep.steps;
         }
-        // Each model's demos once, however many evaluations reuse it.
-        if s.trained.insert(r.job.train_dir.clone(), ()).is_none() {
-            if let Some(d) = demo_speed(root, &r.job.train_dir)? {
-                s.add_demo(&d);
+        s.datasets.insert(key);
+    }
+    for s in rows.values_mut() {
+        for key in s.datasets.clone() {
+            if let Some(d) = demos.get(&key) {
+                s.add_demo(d);
             }
         }
     }
@@ -152,11 +174,11 @@ pub fn speed_markdown(
         }
     }
     md.push_str(
-        "\nSpeed qN: mean commanded end-effector step (mm per control step) in the N-th quarter \
+        "\nSpeed qN: mean observed end-effector step (mm per control step) in the N-th quarter \
          of a segment (phase = 1 - distance to the keypose / the segment's start distance), \
          policy rollouts / demonstrations (ratio). The policy's phase is taken against the \
          keypose it predicts; its steps are those it predicts (keypose holds excluded); the \
-         demos' are every frame of their segments. Branch %: share of all control steps \
+         demos' are every frame of their segments, once per dataset of the row's cells. Branch %: share of all control steps \
          (new: a segment's first prediction; keypose: keypose execution at arrival). Pooled \
          over the row's tasks, seeds and episodes; `-`: not reported (non-SegDiff policies, \
          checkpoints from before the diagnostics).\n",

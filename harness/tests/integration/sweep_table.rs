@@ -288,8 +288,8 @@ fn demo_counts_split_rows_and_feed_curves() {
 }
 
 /// The speed table from hand-set telemetry counters and demo speeds: the policy's mean per
-/// phase pools every episode's sums, the demos' pool each model once weighted by steps,
-/// and branch shares divide by all control steps.
+/// phase pools every episode's sums, the demos' profile is read once per dataset, and
+/// branch shares divide by all control steps.
 #[test]
 fn speed_table_pools_phase_speeds_branches_and_demo_profiles() {
     let dir = tempfile::tempdir().unwrap();
@@ -317,8 +317,9 @@ fn speed_table_pools_phase_speeds_branches_and_demo_profiles() {
             .into();
         }
         write_result(&path, &info).unwrap();
-        // The model's demos: 4 mm per step in q1 (seed 0: 10 steps, seed 1: 30 steps at 2).
-        let (mean, steps) = if seed == 0 { (0.004, 10) } else { (0.002, 30) };
+        // The dataset's demos (both seeds train on it): 2.5 mm per step in q1 over 40 steps.
+        // Seed 1's file disagrees and must not be read: one profile per dataset.
+        let (mean, steps) = if seed == 0 { (0.0025, 40) } else { (0.009, 1) };
         let train = r.join("train").join(format!("{B}{seed}"));
         std::fs::create_dir_all(&train).unwrap();
         let ti = serde_json::json!({
@@ -335,8 +336,8 @@ fn speed_table_pools_phase_speeds_branches_and_demo_profiles() {
     let md = speed_markdown(r, &t, &res).unwrap();
     let row = md.lines().find(|l| l.starts_with("| SegDiff")).unwrap();
     let cells: Vec<&str> = row.split('|').map(str::trim).collect();
-    // Policy q1: (2 x 0.008 + 2 x 0.01) / (2 x 4 + 2 x 2) = 3 mm; demos: (0.04 + 0.06) /
-    // 40 = 2.5 mm; ratio 1.2. Later quarters report nothing.
+    // Policy q1: (2 x 0.008 + 2 x 0.01) / (2 x 4 + 2 x 2) = 3 mm; demos: 2.5 mm, read
+    // once for the row's one dataset; ratio 1.2. Later quarters report nothing.
     assert_eq!(cells[3], "3.0 / 2.5 (1.20x)", "{md}");
     assert_eq!(cells[4], "-", "{md}");
     // Discard share: 8 of 40 steps; no other branch counted; 10 steps per episode.

@@ -20,6 +20,7 @@ use std::sync::Arc;
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
 use crate::common::error::Result;
+use crate::nets::fused::slice as contiguous;
 use crate::nets::simd::{avx2_dispatch, axpy, dot};
 use crate::nets::vexp;
 
@@ -198,17 +199,6 @@ fn pack(parts: &[&[f32]], d: usize) -> Vec<f32> {
         }
     }
     out
-}
-
-fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
-    let v = match s {
-        CpuStorage::F32(v) => v,
-        _ => bail!("{op}: only f32 tensors are supported"),
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&v[a..b]),
-        None => bail!("{op}: input must be contiguous"),
-    }
 }
 
 fn dims3(l: &Layout, op: &str) -> candle_core::Result<(usize, usize, usize)> {
