@@ -5,20 +5,25 @@
 //! from the keypose (ratio > 1 in the first quarters) or crawls near it (ratio < 1 in the
 //! last) shows directly. Then the share of control steps per DTE branch and keypose step,
 //! and the mean episode length. The demos' profile depends only on the dataset and the
-//! keypose extraction, so it is taken once per (dataset key, keypose config) from any model
-//! of the sweep trained on that pair (its `train_info.json`) and pooled over the datasets
-//! of a row's cells.
+//! keypose extraction, so it is computed once per (dataset, demo count, keypose config)
+//! from the sweep's dataset file (plan.json names it), or, where the file is gone, taken
+//! from a model trained on it (`train_info.json`), and pooled over the datasets of a row's
+//! cells.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use segbench_policies::segdiff::speed::{telemetry_key, PhaseSpeeds, PHASE_BINS};
+use segbench_core::traj::KeyposeConfig;
+use segbench_policies::segdiff::speed::{demo_profile, telemetry_key, PhaseSpeeds, PHASE_BINS};
 
 use super::table::{format_avg, Table};
 use super::timing_table::Sums;
 use crate::atomic::write_atomic;
 use crate::error::HarnessError;
-use crate::results::{read_result, EvalInfo, SweepResults, TrainInfo, EVAL_INFO, TRAIN_INFO};
+use crate::results::{
+    read_plan, read_result, EvalInfo, EvalRecord, SweepResults, TrainInfo, EVAL_INFO, TRAIN_INFO,
+};
+use crate::sweep::JobGraph;
 
 /// Written beside table.md.
 pub const SPEED_FILE: &str = "speed.md";
@@ -32,8 +37,8 @@ const BRANCHES: [(&str, &str); 5] = [
     ("keypose", "keypose"),
 ];
 
-/// A dataset as the demos' profile sees it: its collect key and the keypose config.
-type DemoKey = (String, String);
+/// A dataset as the demos' profile sees it: its collect key, demo count and keypose config.
+type DemoKey = (String, usize, String);
 
 /// What one row pools: the rollouts' counters, episode lengths, and the demos' speeds.
 #[derive(Debug, Default)]
@@ -43,6 +48,8 @@ struct RowStats {
     steps: usize,
     demo_sum: [f64; PHASE_BINS],
     demo_steps: [u64; PHASE_BINS],
+    /// Sum of the datasets' mean demo lengths, and how many datasets.
+    demo_frames: (f64, usize),
     datasets: BTreeSet<DemoKey>,
 }
 
@@ -51,6 +58,10 @@ impl RowStats {
         for b in 0..PHASE_BINS {
             self.demo_sum[b] += s.mean_m_per_step[b] * s.steps[b] as f64;
             self.demo_steps[b] += s.steps[b];
+        }
+        if s.episode_frames > 0.0 {
+            self.demo_frames.0 += s.episode_frames;
+            self.demo_frames.1 += 1;
         }
     }
 
@@ -67,8 +78,38 @@ impl RowStats {
     }
 }
 
-/// The demos' phase speeds a model recorded (None for checkpoints without them).
-fn demo_speed(root: &Path, train_dir: &str) -> Result<Option<PhaseSpeeds>, HarnessError> {
+/// The demos' profile of a record's dataset: computed from the file when the plan names it
+/// and it exists, else what its model recorded (None for checkpoints without it).
+fn demo_speed(
+    root: &Path,
+    plan: Option<&JobGraph>,
+    r: &EvalRecord,
+) -> Result<Option<PhaseSpeeds>, HarnessError> {
+    let node = plan.and_then(|p| p.collects.iter().find(|c| c.key == r.job.collect_key));
+    if let Some(node) = node {
+        let path = node.dataset_path(root);
+        if path.is_file() {
+            let (episodes, ds, _) = super::train::load_episodes(&path, node.max_demos())?;
+            let keypose: KeyposeConfig = match r.train_config.get("keypose") {
+                Some(k) => serde_json::from_value(k.clone()).map_err(|e| HarnessError::Format {
+                    path: r.dir.display().to_string(),
+                    message: format!("resolved config `keypose`: {e}"),
+                })?,
+                None => KeyposeConfig::default(),
+            };
+            return demo_profile(&episodes, &ds.layout, &keypose).map_err(|e| {
+                HarnessError::Format {
+                    path: path.display().to_string(),
+                    message: format!("demo speed profile: {e}"),
+                }
+            });
+        }
+    }
+    recorded_demo_speed(root, &r.job.train_dir)
+}
+
+/// The demos' phase speeds a model recorded at training time.
+fn recorded_demo_speed(root: &Path, train_dir: &str) -> Result<Option<PhaseSpeeds>, HarnessError> {
     let path = root.join(train_dir).join(TRAIN_INFO);
     if !path.exists() {
         return Ok(None);
@@ -91,20 +132,22 @@ pub fn speed_markdown(
     table: &Table,
     res: &SweepResults,
 ) -> Result<String, HarnessError> {
+    let plan = read_plan(root)?;
     let mut rows: BTreeMap<(String, usize), RowStats> = BTreeMap::new();
-    let mut demos: BTreeMap<DemoKey, PhaseSpeeds> = BTreeMap::new();
-    let mut read_models = BTreeSet::new();
+    let mut demos: BTreeMap<DemoKey, Option<PhaseSpeeds>> = BTreeMap::new();
     for r in &res.records {
         let info: EvalInfo = read_result(&root.join(&r.dir).join(EVAL_INFO))?;
         let key: DemoKey = (
             r.job.collect_key.clone(),
+            r.job.n_demos,
             r.train_config
                 .get("keypose")
                 .map(|k| k.to_string())
                 .unwrap_or_default(),
         );
-        if !demos.contains_key(&key) && read_models.insert(r.job.train_dir.clone()) {
-            if let Some(d) = demo_speed(root, &r.job.train_dir)? {
+        if !matches!(demos.get(&key), Some(Some(_))) {
+            let d = demo_speed(root, plan.as_ref(), r)?;
+            if d.is_some() || !demos.contains_key(&key) {
                 demos.insert(key.clone(), d);
             }
         }
@@ -120,7 +163,7 @@ pub fn speed_markdown(
     }
     for s in rows.values_mut() {
         for key in s.datasets.clone() {
-            if let Some(d) = demos.get(&key) {
+            if let Some(Some(d)) = demos.get(&key) {
                 s.add_demo(d);
             }
         }
@@ -132,7 +175,7 @@ pub fn speed_markdown(
     for (_, h) in BRANCHES {
         md.push_str(&format!(" {h} % |"));
     }
-    md.push_str(" steps / ep. |\n|---|---:|");
+    md.push_str(" steps / ep. (demos) |\n|---|---:|");
     for _ in 0..PHASE_BINS + BRANCHES.len() + 1 {
         md.push_str("---:|");
     }
@@ -167,11 +210,12 @@ pub fn speed_markdown(
                 None => md.push_str(" - |"),
             }
         }
-        if s.episodes > 0 {
-            md.push_str(&format!(" {:.0} |\n", s.steps as f64 / s.episodes as f64));
-        } else {
-            md.push_str(" - |\n");
-        }
+        let demo_len = (s.demo_frames.1 > 0).then(|| s.demo_frames.0 / s.demo_frames.1 as f64);
+        md.push_str(&match (s.episodes > 0, demo_len) {
+            (true, Some(d)) => format!(" {:.0} / {d:.0} |\n", s.steps as f64 / s.episodes as f64),
+            (true, None) => format!(" {:.0} |\n", s.steps as f64 / s.episodes as f64),
+            _ => " - |\n".to_string(),
+        });
     }
     md.push_str(
         "\nSpeed qN: mean observed end-effector step (mm per control step) in the N-th quarter \
@@ -179,7 +223,8 @@ pub fn speed_markdown(
          policy rollouts / demonstrations (ratio). The policy's phase is taken against the \
          keypose it predicts; its steps are those it predicts (keypose holds excluded); the \
          demos' are every frame of their segments, once per dataset of the row's cells. Branch %: share of all control steps \
-         (new: a segment's first prediction; keypose: keypose execution at arrival). Pooled \
+         (new: a segment's first prediction; keypose: keypose execution at arrival). Steps per \
+         episode: rollouts (capped by the task's horizon) / demo frames. Pooled \
          over the row's tasks, seeds and episodes; `-`: not reported (non-SegDiff policies, \
          checkpoints from before the diagnostics).\n",
     );
@@ -203,13 +248,17 @@ mod tests {
         s.add_demo(&PhaseSpeeds {
             mean_m_per_step: [0.01, 0.02, 0.0, 0.0],
             steps: [10, 10, 0, 0],
+            episode_frames: 100.0,
         });
         s.add_demo(&PhaseSpeeds {
             mean_m_per_step: [0.04, 0.02, 0.0, 0.0],
             steps: [30, 10, 0, 0],
+            episode_frames: 0.0,
         });
         assert!((s.demo_mean(0).unwrap() - 0.0325).abs() < 1e-12);
         assert_eq!(s.demo_mean(2), None);
+        // A profile without a demo length does not count towards the mean length.
+        assert_eq!(s.demo_frames, (100.0, 1));
         assert_eq!(s.branch_share("discard"), None);
         s.steps = 200;
         let c: BTreeMap<String, f64> = [("branch.discard".to_string(), 50.0)].into();

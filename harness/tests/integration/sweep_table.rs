@@ -340,7 +340,8 @@ fn speed_table_pools_phase_speeds_branches_and_demo_profiles() {
     // once for the row's one dataset; ratio 1.2. Later quarters report nothing.
     assert_eq!(cells[3], "3.0 / 2.5 (1.20x)", "{md}");
     assert_eq!(cells[4], "-", "{md}");
-    // Discard share: 8 of 40 steps; no other branch counted; 10 steps per episode.
+    // Discard share: 8 of 40 steps; no other branch counted; 10 steps per episode (the
+    // hand-written profiles give no demo length).
     assert_eq!(
         cells[7..13],
         ["0.0", "0.0", "0.0", "20.0", "0.0", "10"],

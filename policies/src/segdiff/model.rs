@@ -19,12 +19,11 @@ use crate::common::error::{EngineError, Result};
 use crate::common::params::ParamStore;
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
 use crate::samples::SampleSet;
-use crate::samples::{episode_keyposes, EefFields};
 use crate::segdiff::config::{ReconStats, SegDiffConfig, SegDiffInference};
 use crate::segdiff::policy::SegDiffPolicy;
 use crate::segdiff::recon::{InferenceRecon, ReconSource};
 use crate::segdiff::samples::build_segdiff_samples;
-use crate::segdiff::speed::PhaseSpeeds;
+use crate::segdiff::speed::{demo_profile, PhaseSpeeds};
 
 /// Registry name of the policy (also the checkpoint's `policy` field).
 pub const POLICY_NAME: &str = "segdiff";
@@ -102,29 +101,6 @@ pub fn training_samples(
         .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))
 }
 
-/// The demos' end-effector speed per segment phase ([`crate::segdiff::speed`]); None when
-/// the layout has no end-effector pose fields.
-fn demo_speeds(cfg: &SegDiffConfig, data: &TrainData) -> Result<Option<PhaseSpeeds>> {
-    let Ok(fields) = EefFields::from_layout(data.obs_layout) else {
-        return Ok(None);
-    };
-    let bad = |e| EngineError::invalid("demonstrations", e, "episodes usable for STM");
-    let keys = episode_keyposes(data.episodes, data.obs_layout, &cfg.keypose).map_err(bad)?;
-    let eef: Vec<Vec<[f32; 3]>> = data
-        .episodes
-        .iter()
-        .map(|ep| fields.poses(ep).map(|(pos, _)| pos))
-        .collect::<std::result::Result<_, _>>()
-        .map_err(bad)?;
-    Ok(Some(PhaseSpeeds::of_demos(
-        data.episodes
-            .iter()
-            .zip(&eef)
-            .zip(&keys)
-            .map(|((ep, e), k)| (&e[..], &ep.actions[..], &k[..])),
-    )))
-}
-
 /// Trains SegDiff on `episodes`.
 pub fn train_segdiff(
     data: &TrainData,
@@ -134,7 +110,8 @@ pub fn train_segdiff(
     let device = data.device;
     cfg.validate()?;
     let samples = training_samples(cfg, data.episodes, data.obs_layout)?;
-    let demo_speed = demo_speeds(cfg, data)?;
+    let demo_speed = demo_profile(data.episodes, data.obs_layout, &cfg.keypose)
+        .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for STM"))?;
     let mut last_loss = f32::NAN;
     let model = CondModel::train(
         &samples,
