@@ -78,13 +78,23 @@ impl RowStats {
     }
 }
 
+/// Where a dataset's demo profile came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum DemoSource {
+    /// Computed from the dataset file: final, even when the layout gave no profile.
+    Dataset,
+    /// What one model recorded at training time: another model of the same dataset may
+    /// have recorded one where this one did not.
+    Recorded,
+}
+
 /// The demos' profile of a record's dataset: computed from the file when the plan names it
 /// and it exists, else what its model recorded (None for checkpoints without it).
 fn demo_speed(
     root: &Path,
     plan: Option<&JobGraph>,
     r: &EvalRecord,
-) -> Result<Option<PhaseSpeeds>, HarnessError> {
+) -> Result<(Option<PhaseSpeeds>, DemoSource), HarnessError> {
     let node = plan.and_then(|p| p.collects.iter().find(|c| c.key == r.job.collect_key));
     if let Some(node) = node {
         let path = node.dataset_path(root);
@@ -97,15 +107,19 @@ fn demo_speed(
                 })?,
                 None => KeyposeConfig::default(),
             };
-            return demo_profile(&episodes, &ds.layout, &keypose).map_err(|e| {
+            let speeds = demo_profile(&episodes, &ds.layout, &keypose).map_err(|e| {
                 HarnessError::Format {
                     path: path.display().to_string(),
                     message: format!("demo speed profile: {e}"),
                 }
-            });
+            })?;
+            return Ok((speeds, DemoSource::Dataset));
         }
     }
-    recorded_demo_speed(root, &r.job.train_dir)
+    Ok((
+        recorded_demo_speed(root, &r.job.train_dir)?,
+        DemoSource::Recorded,
+    ))
 }
 
 /// The demos' phase speeds a model recorded at training time.
@@ -134,7 +148,7 @@ pub fn speed_markdown(
 ) -> Result<String, HarnessError> {
     let plan = read_plan(root)?;
     let mut rows: BTreeMap<(String, usize), RowStats> = BTreeMap::new();
-    let mut demos: BTreeMap<DemoKey, Option<PhaseSpeeds>> = BTreeMap::new();
+    let mut demos: BTreeMap<DemoKey, (Option<PhaseSpeeds>, DemoSource)> = BTreeMap::new();
     for r in &res.records {
         let info: EvalInfo = read_result(&root.join(&r.dir).join(EVAL_INFO))?;
         let key: DemoKey = (
@@ -145,9 +159,15 @@ pub fn speed_markdown(
                 .map(|k| k.to_string())
                 .unwrap_or_default(),
         );
-        if !matches!(demos.get(&key), Some(Some(_))) {
+        // A dataset is read once; only a fallback that found nothing is retried with the
+        // next model of the same dataset.
+        let settled = matches!(
+            demos.get(&key),
+            Some((Some(_), _) | (None, DemoSource::Dataset))
+        );
+        if !settled {
             let d = demo_speed(root, plan.as_ref(), r)?;
-            if d.is_some() || !demos.contains_key(&key) {
+            if d.0.is_some() || !demos.contains_key(&key) {
                 demos.insert(key.clone(), d);
             }
         }
@@ -163,7 +183,7 @@ pub fn speed_markdown(
     }
     for s in rows.values_mut() {
         for key in s.datasets.clone() {
-            if let Some(Some(d)) = demos.get(&key) {
+            if let Some((Some(d), _)) = demos.get(&key) {
                 s.add_demo(d);
             }
         }

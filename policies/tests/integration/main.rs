@@ -8,3 +8,4 @@ mod diffusion_train;
 mod policy_conformance;
 mod segdiff_recon;
 mod segdiff_time_aware;
+mod synthetic;

@@ -8,9 +8,9 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
+use crate::synthetic::{self, Job};
 use candle_core::Device;
 use segbench_core::{Action, ObsHistory, ObsLayout, Observation, Policy};
-use segbench_policies::api::{TrainData, TrainRequest};
 use segbench_policies::registry::{self, POLICIES};
 use segbench_policies::samples::TrainEpisode;
 
@@ -100,21 +100,13 @@ fn trained() -> &'static Trained {
             let mut sets = sets.clone();
             sets.extend(extra.iter().map(|&(k, v)| (k.to_string(), v.to_string())));
             std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-            let req = TrainRequest {
-                data: TrainData {
-                    episodes: &episodes,
-                    task: "synthetic-v0",
-                    obs_layout: &layout,
-                    dataset_hash: "0000",
-                    device: &Device::Cpu,
-                },
+            let job = Job {
+                entry: p,
                 profile,
-                config_toml: None,
                 sets: &sets,
                 seed: 5,
-                out: &out,
             };
-            let res = (p.train)(&req, &mut |_| {})
+            let res = synthetic::train(&job, &episodes, &layout, &out)
                 .unwrap_or_else(|e| panic!("training `{}` ({profile}) failed: {e}", p.name));
             assert_eq!(res.weights, out);
             assert!(

@@ -6,13 +6,15 @@
 
 use candle_core::Device;
 use segbench_core::{Action, ObsLayout, Policy};
+use segbench_policies::api::LoadData;
 use segbench_policies::api::RegisteredModel;
-use segbench_policies::api::{LoadData, TrainData, TrainRequest};
 use segbench_policies::common::error::Result;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
 use segbench_policies::segdiff::recon::{cache_path, measure, read_cache};
 use segbench_policies::segdiff::SegDiffModel;
+
+use crate::synthetic::{self, Job};
 
 fn layout() -> ObsLayout {
     ObsLayout::from_sizes(&[
@@ -75,21 +77,13 @@ fn delta_is_measured_at_the_inference_steps_cached_and_equal_to_a_recomputation(
         ("batch_size".to_string(), "8".to_string()),
         ("recon.max_samples".to_string(), "0".to_string()),
     ];
-    let req = TrainRequest {
-        data: TrainData {
-            episodes: &episodes,
-            task: "synthetic-v0",
-            obs_layout: &layout,
-            dataset_hash: "0000",
-            device: &Device::Cpu,
-        },
+    let job = Job {
+        entry,
         profile: "quick",
-        config_toml: None,
         sets: &sets,
         seed: 3,
-        out: &weights,
     };
-    (entry.train)(&req, &mut |_| {}).unwrap();
+    synthetic::train(&job, &episodes, &layout, &weights).unwrap();
     let model = SegDiffModel::load(&weights, &Device::Cpu).unwrap();
     let stored = model.meta.recon.clone();
     assert_eq!((stored.inversion_steps, stored.sampling_steps), (10, 10));

@@ -7,12 +7,13 @@
 use candle_core::Device;
 use segbench_core::{Action, ObsHistory, ObsLayout, Observation};
 use segbench_policies::api::RegisteredModel;
-use segbench_policies::api::{TrainData, TrainRequest};
 use segbench_policies::codec::ENC_DIM;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
 use segbench_policies::segdiff::speed::telemetry_key;
 use segbench_policies::segdiff::{BufferUpdate, SegDiffModel};
+
+use crate::synthetic::{self, Job};
 
 fn layout() -> ObsLayout {
     ObsLayout::from_sizes(&[("eef_pos", 3), ("eef_quat", 4), ("gripper", 1)])
@@ -49,21 +50,13 @@ fn train(dir: &std::path::Path, update: &str, steps: &str) -> SegDiffModel {
         ("batch_size".to_string(), "16".to_string()),
         ("buffer_update".to_string(), update.to_string()),
     ];
-    let req = TrainRequest {
-        data: TrainData {
-            episodes: &episodes,
-            task: "synthetic-v0",
-            obs_layout: &layout,
-            dataset_hash: "0000",
-            device: &Device::Cpu,
-        },
+    let job = Job {
+        entry: registry::lookup("segdiff").unwrap(),
         profile: "quick",
-        config_toml: None,
         sets: &sets,
         seed: 1,
-        out: &weights,
     };
-    (registry::lookup("segdiff").unwrap().train)(&req, &mut |_| {}).unwrap();
+    synthetic::train(&job, &episodes, &layout, &weights).unwrap();
     SegDiffModel::load(&weights, &Device::Cpu).unwrap()
 }
 
