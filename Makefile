@@ -61,8 +61,12 @@ clippy: setup-system
 	# The bridge's feature-off paths (a build without `python` must still be clean).
 	$(CARGO) clippy --release -p segbench-envs --all-targets -- -D warnings
 
+# segbench-py is left out: it has no Rust tests (its tests are Python's, `make python-test`),
+# and building its cdylib here undid the wheel build's: cargo keeps one fingerprint for the
+# crate's cdylib whatever its features, so the switch between this build (no `abi3`) and
+# maturin's (`abi3`) recompiled it both ways, ~45 s each on the CI machine.
 unit: setup
-	$(CARGO) test --release --workspace $(TEST_FEATURES) --no-fail-fast
+	$(CARGO) test --release --workspace --exclude segbench-py $(TEST_FEATURES) --no-fail-fast
 
 doc: setup-system
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --workspace --no-deps $(TEST_FEATURES)
