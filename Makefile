@@ -61,12 +61,14 @@ clippy: setup-system
 	# The bridge's feature-off paths (a build without `python` must still be clean).
 	$(CARGO) clippy --release -p segbench-envs --all-targets -- -D warnings
 
+# scripts/rust_tests.sh: every crate's tests, the end-to-end binary in a second process beside
+# the crates' binaries (cargo runs test binaries one at a time, and that one is the longest).
 # segbench-py is left out: it has no Rust tests (its tests are Python's, `make python-test`),
 # and building its cdylib here undid the wheel build's: cargo keeps one fingerprint for the
 # crate's cdylib whatever its features, so the switch between this build (no `abi3`) and
 # maturin's (`abi3`) recompiled it both ways, ~45 s each on the CI machine.
 unit: setup
-	$(CARGO) test --release --workspace --exclude segbench-py $(TEST_FEATURES) --no-fail-fast
+	CARGO="$(CARGO)" TEST_FEATURES="$(TEST_FEATURES)" bash scripts/rust_tests.sh
 
 doc: setup-system
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --workspace --no-deps $(TEST_FEATURES)
