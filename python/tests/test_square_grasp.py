@@ -25,18 +25,24 @@ def yaw_quat(deg):
     return [0.0, 0.0, math.sin(h), math.cos(h)]
 
 
-def square_object(nut_yaw, rel_yaw, lateral, sign=1.0):
+def square_object(nut_yaw, rel_yaw, lateral, sign=1.0, nut_pos=(0.1, 0.2, 0.83)):
     """A 14-number Square `object` vector: nut seen from a hand turned `rel_yaw` from it."""
-    return [-0.062, lateral, 0.0] + yaw_quat(rel_yaw) + [0.1, 0.2, 0.83] + [sign * v for v in yaw_quat(nut_yaw)]
+    return [-0.062, lateral, 0.0] + yaw_quat(rel_yaw) + list(nut_pos) + [sign * v for v in yaw_quat(nut_yaw)]
 
 
-def write_trace(path, nut_yaw, rel_yaw, lateral, close_at, success=False, steps=6):
+def write_trace(path, nut_yaw, rel_yaw, lateral, close_at, success=False, steps=6, carry=None):
+    """`carry`: (nut position, nut yaw) of one step after the close, the nut lifted."""
+    # The first step has the nut where robosuite spawns it, above the rest height.
+    obs_spawn = [0.0] * 9 + square_object(nut_yaw, 40.0, 0.05, nut_pos=(0.1, 0.2, 0.89))
     obs_open = [0.0] * 9 + square_object(nut_yaw, 40.0, 0.05)
     obs_close = [0.0] * 9 + square_object(nut_yaw, rel_yaw, lateral)
     rows = []
     for t in range(steps):
         grip = 1.0 if t >= close_at else 0.0
-        rows.append({"t": t, "obs": obs_close if t == close_at else obs_open,
+        obs = obs_spawn if t == 0 else obs_close if t == close_at else obs_open
+        if carry is not None and t == close_at + 1:
+            obs = [0.0] * 9 + square_object(carry[1], 0.0, 0.0, nut_pos=carry[0])
+        rows.append({"t": t, "obs": obs,
                      "action": [0.0] * 7 + [grip], "reward": 0.0, "branch": "no_buffer",
                      "values": {}, "plans": [], "target": None, "latency_ms": 1.0})
     trace = {"schema": "segbench.trace", "version": 1, "task": "robosuite_square-v0",
@@ -55,7 +61,9 @@ def test_yaw_error_is_modulo_pi_and_split_by_nut_yaw(tmp_path):
     # Aligned up to the gripper's symmetry: a hand turned by 180 deg holds the handle as well.
     write_trace(traces / "episode_0000.json.gz", nut_yaw=20.0, rel_yaw=180.0, lateral=0.002, close_at=3, success=True)
     # 30 deg off, 2.5 cm beside the handle line, nut past the wrist's wrap.
-    write_trace(traces / "episode_0001.json.gz", nut_yaw=120.0, rel_yaw=-30.0, lateral=-0.025, close_at=2)
+    # Then carried 1 cm from the peg, turned 10 deg off its sides (100 = 90 + 10).
+    write_trace(traces / "episode_0001.json.gz", nut_yaw=120.0, rel_yaw=-30.0, lateral=-0.025, close_at=2,
+                carry=((sg.PEG_XY[0] + 0.01, sg.PEG_XY[1], 0.95), 100.0))
     # Never closes.
     write_trace(traces / "episode_0002.json.gz", nut_yaw=0.0, rel_yaw=0.0, lateral=0.0, close_at=99)
     rows, never = sg.trace_rows(str(traces))
@@ -65,10 +73,14 @@ def test_yaw_error_is_modulo_pi_and_split_by_nut_yaw(tmp_path):
     assert rows[1]["yaw_err"] == pytest.approx(30.0, abs=1e-6)
     assert rows[1]["lateral"] == pytest.approx(0.025)
     assert rows[1]["nut_yaw"] == pytest.approx(120.0)
+    # The spawn height of step 0 is not a lift; the carry step is.
+    assert rows[0]["peg"] is None
+    assert rows[1]["peg"] == pytest.approx((0.01, 10.0))
     line = sg.summary("t", rows, never)
     assert "|nut yaw| <= 90 [n 1, yaw err mean 0.0" in line
     assert "> 90 [n 1, yaw err mean 30.0 median 30.0 deg, lateral mean 25.0 mm, aligned 0/1]" in line
     assert "never closed 1" in line and "successes 1" in line
+    assert "lifted the nut 1, brought it within 3 cm of the peg 1 (yaw off the peg there: 10 deg)" in line
 
 
 def test_demos_are_read_at_their_first_closing_step(tmp_path):

@@ -1,4 +1,4 @@
-"""Grasp alignment on robosuite Square: demonstrations against traced evaluation episodes.
+"""Grasp and peg alignment on robosuite Square: demonstrations against traced evaluation episodes.
 
 Square fails or succeeds at the grasp: the fingers must close across the nut's handle, so the
 hand's yaw must equal the nut's modulo pi (the gripper is symmetric) and the grip site must sit
@@ -9,6 +9,11 @@ traced episode (``segbench eval --trace N``: ``traces/episode_*.json.gz``, schem
 rows, split by the nut's yaw: for ``|nut yaw| > 90 deg`` the expert's hand yaw is the nut's
 minus / plus pi (the wrist window, scripts/segbench_py/experts.py), so a policy there must have
 learnt where the hand's yaw wraps.
+
+Second, for each traced episode that lifts the nut (its centre more than 5 cm above the rest
+height), where the lifted nut comes closest to the square peg: the horizontal distance and the
+nut's yaw error modulo pi/2 (the square nut fits the peg in four ways; it must be within a few
+degrees to slide down). A missed grasp shows in the first measure, a nut held askew in the second.
 
 Observation fields used (Square's ``object``, robosuite's object-state, 14 numbers; the offsets
 were checked against the expert's plan: at its grasps [0] is -0.062 or +0.062 and [1] is 0):
@@ -38,6 +43,11 @@ CLOSE = 0.5
 # ~2 cm wide and the fingers clear it by a few mm, so the tolerance is generous.
 ALIGNED_YAW_DEG = 15.0
 ALIGNED_LATERAL_M = 0.01
+# robosuite 1.5.2 NutAssemblySquare: the square peg's (fixed) position and the nut's resting
+# centre height (table 0.82 m + half thickness 0.01 m); "lifted" is 5 cm above that.
+PEG_XY = (0.23, 0.10)
+NUT_REST_Z = 0.83
+LIFTED_Z = NUT_REST_Z + 0.05
 
 
 def quat_yaw(q):
@@ -91,8 +101,25 @@ def trace_rows(trace_dir):
         obj = step["obs"][OBJECT_START:OBJECT_START + 14]
         yaw, lat, nut = grasp_errors(obj)
         rows.append({"name": os.path.basename(path), "yaw_err": yaw, "lateral": lat, "nut_yaw": nut,
-                     "success": bool(t["success"]), "t": step["t"]})
+                     "success": bool(t["success"]), "t": step["t"], "peg": peg_approach(t["steps"][step["t"]:])})
     return rows, never
+
+
+def peg_approach(steps):
+    """(distance m, nut yaw error deg mod 90) where the lifted nut is nearest the peg, or None.
+
+    `steps` start at the first closing command: the nut is spawned above the table and drops
+    in the first steps, which must not count as lifted."""
+    best = None
+    for s in steps:
+        obj = s["obs"][OBJECT_START:OBJECT_START + 14]
+        if obj[9] <= LIFTED_Z:
+            continue
+        d = math.hypot(obj[7] - PEG_XY[0], obj[8] - PEG_XY[1])
+        if best is None or d < best[0]:
+            e = (math.degrees(quat_yaw(obj[10:14])) + 45.0) % 90.0 - 45.0
+            best = (d, abs(e))
+    return best
 
 
 def summary(label, rows, never=0):
@@ -108,8 +135,14 @@ def summary(label, rows, never=0):
     inner = [r for r in rows if abs(r["nut_yaw"]) <= 90]
     outer = [r for r in rows if abs(r["nut_yaw"]) > 90]
     extra = f", never closed {never}" if never else ""
+    lifted = [r["peg"] for r in rows if r.get("peg") is not None]
+    near = [p for p in lifted if p[0] <= 0.03]
+    peg = ""
+    if "peg" in (rows[0] if rows else {}):
+        peg = "; lifted the nut %d, brought it within 3 cm of the peg %d (yaw off the peg there: %s deg)" % (
+            len(lifted), len(near), ", ".join("%.0f" % p[1] for p in near) or "-")
     return (f"{label}: all [{part(rows)}]; |nut yaw| <= 90 [{part(inner)}]; > 90 [{part(outer)}]"
-            f"; successes {sum(r['success'] for r in rows)}{extra}")
+            f"; successes {sum(r['success'] for r in rows)}{extra}{peg}")
 
 
 def main(argv=None):
@@ -130,8 +163,9 @@ def main(argv=None):
         print(summary(f"traces {d}", rows, never))
         if args.rows:
             for r in rows:
-                print("  %s t %3d  nut yaw %7.1f  yaw err %5.1f  lateral %5.1f mm  success %s" % (
-                    r["name"], r["t"], r["nut_yaw"], r["yaw_err"], 1000 * r["lateral"], r["success"]))
+                peg = "peg: never lifted" if r["peg"] is None else "peg: %.3f m, yaw off %.1f" % r["peg"]
+                print("  %s t %3d  nut yaw %7.1f  yaw err %5.1f  lateral %5.1f mm  %s  success %s" % (
+                    r["name"], r["t"], r["nut_yaw"], r["yaw_err"], 1000 * r["lateral"], peg, r["success"]))
     return 0
 
 
