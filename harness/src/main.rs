@@ -267,6 +267,14 @@ enum Cmd {
 }
 
 fn main() -> Result<()> {
+    // An error that reaches the user is a message (what failed, with its causes), not a
+    // stack: anyhow captures a backtrace for every error when RUST_BACKTRACE is set (as on
+    // our machines) and prints it after the message. Library backtraces stay off unless
+    // asked for with RUST_LIB_BACKTRACE=1; panics still honour RUST_BACKTRACE. Set before any
+    // thread starts, so no other thread reads the environment meanwhile.
+    if std::env::var_os("RUST_LIB_BACKTRACE").is_none() {
+        std::env::set_var("RUST_LIB_BACKTRACE", "0");
+    }
     let cli = Cli::parse();
     let threads = cli.threads.max(1);
     segbench_policies::set_compute_threads(threads).map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -117,6 +117,32 @@ fn malformed_sweeps_name_the_field() {
 }
 
 #[test]
+fn the_cli_reports_a_bad_sweep_as_a_message_without_a_stack() {
+    // RUST_BACKTRACE=1 is set on our machines (and often by users); the error a user sees must
+    // still be the message alone, with status 1 and nothing written.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("bad.toml");
+    std::fs::write(&file, format!("{BASE}bogus = 1\n")).unwrap();
+    let out_dir = dir.path().join("out");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_segbench"))
+        .args([
+            "sweep",
+            file.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ])
+        .env("RUST_BACKTRACE", "1")
+        .env_remove("RUST_LIB_BACKTRACE")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.starts_with("Error: ") && err.contains("bogus"), "{err}");
+    assert!(!err.to_lowercase().contains("backtrace"), "{err}");
+    assert!(!out_dir.exists(), "{err}");
+}
+
+#[test]
 fn grid_expands_cartesian_and_labels() {
     let g = graph(
         "[[variant]]\nlabel = \"L={interp_len} eta={eta}\"\ntrain_grid = { interp_len = [15, 50] }\neval_grid = { eta = [0, 0.5, 1] }\n\

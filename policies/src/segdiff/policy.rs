@@ -32,7 +32,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use segbench_core::traj::resample_actions;
-use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
+use segbench_core::{Action, ObsHistory, ObsLayout, PlannedTrajectory, Telemetry};
 
 use crate::codec::{decode_all, encode_all};
 use crate::common::error::{EngineError, Result};
@@ -118,13 +118,93 @@ struct Hold {
     keypose: Action,
     /// Hold steps left.
     left: usize,
-    /// Observed gripper state at the previous hold step (None on the first).
+    /// Observed gripper closure at the previous hold step (None on the first).
     last_gripper: Option<f32>,
+    /// Closure at the first hold step (None before it): a lagging reading must have
+    /// travelled from it before it can count as settled (see [`GripperReading::lags`]).
+    start: Option<f32>,
+}
+
+/// Where the keypose hold reads the gripper's closure (0 open .. 1 closed) from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum GripperReading {
+    /// A `gripper` field that is the closure itself (the native tasks).
+    Closure(usize),
+    /// robomimic's `robot0_gripper_qpos` (robosuite): the first finger's position, mapped
+    /// to a closure between the training data's extremes of that finger (`open`: the end
+    /// the fingers start from, robosuite's grippers open at their largest position).
+    Finger {
+        index: usize,
+        open: f32,
+        closed: f32,
+    },
+}
+
+impl GripperReading {
+    /// The reading for a layout, from the fitted observation normaliser's per-dimension
+    /// range; `None` when the layout has neither field or the finger never moved in the
+    /// training data (no range to map).
+    fn for_layout(layout: &ObsLayout, obs_min: &[f32], obs_max: &[f32]) -> Option<Self> {
+        if let Ok(g) = layout.field("gripper") {
+            return Some(Self::Closure(g.start));
+        }
+        let f = layout.field("robot0_gripper_qpos").ok()?;
+        let (open, closed) = (*obs_max.get(f.start)?, *obs_min.get(f.start)?);
+        (open - closed > FINGER_MIN_RANGE).then_some(Self::Finger {
+            index: f.start,
+            open,
+            closed,
+        })
+    }
+
+    /// The closure in `obs`, 0 open .. 1 closed (clamped for a finger).
+    fn closure(&self, obs: &[f32]) -> f32 {
+        match *self {
+            Self::Closure(i) => obs[i],
+            Self::Finger {
+                index,
+                open,
+                closed,
+            } => ((open - obs[index]) / (open - closed)).clamp(0.0, 1.0),
+        }
+    }
+
+    /// Whether the reading trails the command by a few steps: robosuite's fingers barely
+    /// move in the first steps after a new command (measured on Square: 0.040, 0.039,
+    /// 0.039, 0.038, 0.036 m over the five steps after a close), so "has not moved" there
+    /// means "not started", not "stopped by an object", until the fingers have travelled
+    /// [`FINGER_STARTED`] from where the hold began.
+    fn lags(&self) -> bool {
+        matches!(self, Self::Finger { .. })
+    }
 }
 
 /// A gripper that moved less than this (0..1 units) in a step has settled, e.g. fingers
 /// stopped by a grasped object short of the commanded closure.
 const GRIPPER_SETTLED: f32 = 0.01;
+
+/// A finger whose training range is narrower than this (metres) gives no closure reading.
+const FINGER_MIN_RANGE: f32 = 1e-4;
+
+/// Closure travel (0..1 units) after which a lagging reading has started to move: a tenth of
+/// the fingers' range (2.5 mm on Square), beyond the first steps' creep.
+const FINGER_STARTED: f32 = 0.1;
+
+/// [`SegDiffPolicy::hold_done`] on its inputs: the reading, the hold so far, this step's
+/// observation and the closure tolerance.
+fn hold_done(reading: Option<GripperReading>, hold: &Hold, obs: &[f32], tolerance: f32) -> bool {
+    let Some(g) = reading else { return true };
+    let now = g.closure(obs);
+    let reached = (now - hold.keypose.gripper()).abs() <= tolerance;
+    let started = !g.lags()
+        || hold
+            .start
+            .is_some_and(|s| (now - s).abs() >= FINGER_STARTED);
+    let settled = hold
+        .last_gripper
+        .is_some_and(|prev| (now - prev).abs() < GRIPPER_SETTLED);
+    reached || (settled && started)
+}
 
 /// An end effector that moved less than this (metres) in a step counts as still (the
 /// settled-arrival rule).
@@ -159,7 +239,7 @@ pub struct SegDiffPolicy {
     delta: f32,
     slots: Slots<Slot>,
     eef_pos: std::ops::Range<usize>,
-    gripper: Option<usize>,
+    gripper: Option<GripperReading>,
     /// The statistics delta was resolved from (recorded by [`segbench_core::Policy::info`]).
     recon: InferenceRecon,
 }
@@ -194,7 +274,8 @@ impl SegDiffPolicy {
                 )
             })?;
         let eef_pos = f.start..f.start + f.len;
-        let gripper = layout.field("gripper").ok().map(|g| g.start);
+        let norm = &model.model.spec.obs_norm;
+        let gripper = GripperReading::for_layout(layout, &norm.input_min, &norm.input_max);
         let recon = model.recon_in_use();
         let delta = inference.delta.resolve(&recon.stats);
         Ok(SegDiffPolicy {
@@ -305,16 +386,10 @@ impl SegDiffPolicy {
     }
 
     /// Has the observed gripper reached the keypose's command, or settled short of it (a
-    /// grasped object stops the fingers)? Layouts without a 0..1 gripper field (robosuite's
-    /// finger positions) count as done after one step.
+    /// grasped object stops the fingers)? A reading that lags the command settles only once
+    /// it has moved. Layouts with no gripper reading count as done after one step.
     fn hold_done(&self, hold: &Hold, obs: &[f32]) -> bool {
-        let Some(g) = self.gripper else { return true };
-        let now = obs[g];
-        let reached = (now - hold.keypose.gripper()).abs() <= self.inference.gripper_tolerance;
-        let settled = hold
-            .last_gripper
-            .is_some_and(|prev| (now - prev).abs() < GRIPPER_SETTLED);
-        reached || settled
+        hold_done(self.gripper, hold, obs, self.inference.gripper_tolerance)
     }
 
     /// Keypose execution at a segment's end (see the module header, step 1): returns the
@@ -322,9 +397,11 @@ impl SegDiffPolicy {
     fn keypose_step(&mut self, i: usize, obs: &[f32]) -> Option<Action> {
         if let Some(hold) = self.slots[i].hold {
             if hold.left > 0 && !self.hold_done(&hold, obs) {
+                let now = self.gripper.map(|g| g.closure(obs));
                 self.slots[i].hold = Some(Hold {
                     left: hold.left - 1,
-                    last_gripper: self.gripper.map(|g| obs[g]),
+                    last_gripper: now,
+                    start: hold.start.or(now),
                     ..hold
                 });
                 return Some(hold.keypose);
@@ -345,6 +422,7 @@ impl SegDiffPolicy {
             keypose: k,
             left: self.inference.keypose_hold - 1,
             last_gripper: None,
+            start: None,
         });
         Some(k)
     }
@@ -581,7 +659,8 @@ pub fn branch_names() -> Vec<&'static str> {
 
 #[cfg(test)]
 mod tests {
-    use super::segment_ended;
+    use super::{hold_done, segment_ended, GripperReading, Hold};
+    use segbench_core::{Action, ObsLayout};
 
     const K: [f32; 3] = [0.2, 0.4, 1.05];
     /// 3.3 cm short of the keypose, as robosuite's OSC settles at Can's carry keypose.
@@ -601,5 +680,111 @@ mod tests {
         assert!(!segment_ended(SHORT, K, Some(K), 4, 0.01, 5));
         assert!(!segment_ended(SHORT, K, Some(SHORT), 50, 0.01, 5));
         assert!(!segment_ended(SHORT, K, None, 50, 0.01, 5));
+    }
+
+    fn robomimic_layout() -> ObsLayout {
+        ObsLayout::from_sizes(&[
+            ("robot0_eef_pos", 3),
+            ("robot0_eef_quat", 4),
+            ("robot0_gripper_qpos", 2),
+            ("object", 3),
+        ])
+    }
+
+    #[test]
+    fn the_gripper_is_read_from_the_closure_field_or_the_first_finger() {
+        let native = ObsLayout::from_sizes(&[("eef_pos", 3), ("gripper", 1), ("object", 3)]);
+        let none = [0.0; 7];
+        assert_eq!(
+            GripperReading::for_layout(&native, &none, &none),
+            Some(GripperReading::Closure(3))
+        );
+        // The finger's training range: 0.04 (open) .. 0.015 (closed on the nut's handle).
+        let mut lo = [0.0; 12];
+        let mut hi = [0.0; 12];
+        lo[7] = 0.015;
+        hi[7] = 0.04;
+        let g = GripperReading::for_layout(&robomimic_layout(), &lo, &hi).unwrap();
+        assert_eq!(
+            g,
+            GripperReading::Finger {
+                index: 7,
+                open: 0.04,
+                closed: 0.015
+            }
+        );
+        let mut obs = [0.0; 12];
+        obs[7] = 0.04;
+        assert_eq!(g.closure(&obs), 0.0);
+        obs[7] = 0.0275;
+        assert!((g.closure(&obs) - 0.5).abs() < 1e-6);
+        obs[7] = 0.001; // past the training range (closed on nothing): clamped
+        assert_eq!(g.closure(&obs), 1.0);
+        // A finger that never moved in the data, or no gripper field at all: no reading.
+        assert_eq!(
+            GripperReading::for_layout(&robomimic_layout(), &hi, &hi),
+            None
+        );
+        let bare = ObsLayout::from_sizes(&[("robot0_eef_pos", 3), ("object", 3)]);
+        assert_eq!(GripperReading::for_layout(&bare, &none, &none), None);
+    }
+
+    /// Replays a hold over finger positions the way `keypose_step` updates it; returns the
+    /// number of steps it lasted (the arrival step included).
+    fn hold_steps(reading: Option<GripperReading>, fingers: &[f32], cap: usize) -> usize {
+        let keypose = Action::new([0.0; 3], [0.0, 0.0, 0.0, 1.0], 1.0);
+        let mut hold = Hold {
+            keypose,
+            left: cap - 1,
+            last_gripper: None,
+            start: None,
+        };
+        let mut steps = 1;
+        for &f in fingers {
+            let mut obs = [0.0; 12];
+            obs[7] = f;
+            if hold.left == 0 || hold_done(reading, &hold, &obs, 0.25) {
+                break;
+            }
+            let now = reading.map(|g| g.closure(&obs));
+            hold = Hold {
+                left: hold.left - 1,
+                last_gripper: now,
+                start: hold.start.or(now),
+                ..hold
+            };
+            steps += 1;
+        }
+        steps
+    }
+
+    #[test]
+    fn a_lagging_finger_holds_the_keypose_until_it_has_closed() {
+        let g = Some(GripperReading::Finger {
+            index: 7,
+            open: 0.04,
+            closed: 0.015,
+        });
+        // Measured on Square after a close command: still for two steps, then closing onto
+        // the handle, stopping at 0.016.
+        let fingers = [
+            0.040, 0.039, 0.039, 0.038, 0.036, 0.033, 0.029, 0.024, 0.020, 0.017, 0.016, 0.016,
+        ];
+        let held = hold_steps(g, &fingers, 20);
+        // Until the fingers reach the command's closure (within 0.25: 0.0212 m), not the
+        // second step's "no motion".
+        assert_eq!(held, 9, "held {held} steps");
+        // The cap still bounds it, and without a reading the hold is one step (the old rule).
+        assert_eq!(hold_steps(g, &fingers, 4), 4);
+        assert_eq!(hold_steps(None, &fingers, 20), 1);
+        // Fingers stopped by an object short of the command settle once they have started.
+        let short = [0.040, 0.039, 0.036, 0.032, 0.030, 0.030, 0.030];
+        assert_eq!(hold_steps(g, &short, 20), 6);
+        // A closure field (native tasks) keeps the rule without the lag allowance: no motion
+        // on the second step ends the hold.
+        assert_eq!(
+            hold_steps(Some(GripperReading::Closure(7)), &[0.0, 0.0, 0.0], 20),
+            2
+        );
     }
 }
