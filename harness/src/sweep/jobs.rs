@@ -56,8 +56,11 @@ pub fn run_collect(out: &Path, c: &CollectNode, min_success: f64) -> Result<(), 
             return Err(e);
         }
     };
-    std::fs::rename(&tmp, &final_path).map_err(io_err(&final_path))?;
-    write_result(
+    // The marker goes first: the dataset's existence is what marks the collection done
+    // (`status::collect_status`), so a process killed between the two writes must leave a
+    // marker without a dataset (collected again on resume, the marker rewritten) and never
+    // a dataset without its marker (and the marker's temporary file) for good.
+    let marker = write_result(
         &collect_marker_path(&final_path),
         &CollectMarker {
             key: c.key.clone(),
@@ -67,7 +70,12 @@ pub fn run_collect(out: &Path, c: &CollectNode, min_success: f64) -> Result<(), 
             demo_seeds: report.seeds,
             seed_scheme: DEMO_SEED_SCHEME.to_string(),
         },
-    )
+    );
+    if let Err(e) = marker {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    std::fs::rename(&tmp, &final_path).map_err(io_err(&final_path))
 }
 
 /// Replays `file` (named `published` in the report) and writes the report beside the sweep's

@@ -292,8 +292,9 @@ fn eval_killed_anywhere_leaves_the_old_result_or_the_new_one() {
 }
 
 /// Every file of a sweep's output that two runs must agree on, by relative path: datasets
-/// (`data/*.hdf5`) and model weights and sidecars byte for byte, eval results without
-/// wall-clock fields (the replay reports beside the datasets name their directory).
+/// (`data/*.hdf5`) and their collection markers, model weights and sidecars byte for byte,
+/// eval results without wall-clock fields (the replay reports beside the datasets name their
+/// directory).
 fn sweep_outputs(root: &Path) -> Vec<(PathBuf, String)> {
     let mut out: Vec<(PathBuf, String)> = eval_results(root)
         .into_iter()
@@ -307,10 +308,12 @@ fn sweep_outputs(root: &Path) -> Vec<(PathBuf, String)> {
     }
     let data = root.join("data");
     if let Ok(rd) = std::fs::read_dir(&data) {
-        for e in rd
-            .flatten()
-            .filter(|e| e.path().extension() == Some("hdf5".as_ref()))
-        {
+        // The datasets and their collection markers (`<key>.json`; not the replay reports,
+        // `<key>.replay.json`, which name their directory).
+        for e in rd.flatten().filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.ends_with(".hdf5") || (name.ends_with(".json") && !name.ends_with(".replay.json"))
+        }) {
             let rel = e.path().strip_prefix(root).unwrap().to_path_buf();
             out.push((rel, format!("{:?}", std::fs::read(e.path()).unwrap())));
         }
