@@ -169,6 +169,20 @@ enum Cmd {
         /// the demos', the DTE branch shares and episode lengths (SegDiff; the L study).
         #[arg(long)]
         speed: bool,
+        /// Also print (and write paired.md) two rows compared episode by episode: per task
+        /// and pooled, both success rates, the discordant episodes and the exact two-sided
+        /// McNemar p-value. `A,B` are variant labels (as the table prints them, without a
+        /// `(N demos)` suffix: every demo count is paired); repeatable.
+        #[arg(long = "paired", value_name = "A,B")]
+        paired: Vec<String>,
+    },
+    /// Two evaluations (eval_info.json files or their directories) of the same task and
+    /// episode seeds compared episode by episode (exact two-sided McNemar test).
+    Paired {
+        /// First evaluation (A).
+        a: PathBuf,
+        /// Second evaluation (B).
+        b: PathBuf,
     },
     /// PNG plots of a sweep into DIR/plots (ablation curves, recon histograms, learning curves).
     Plot {
@@ -359,7 +373,13 @@ fn main() -> Result<()> {
             cmd::eval::run(checkpoint, task, overrides, rollout, out, demos, force)?
         }
         Cmd::Sweep(args) => cmd::sweep::run(&args, threads)?,
-        Cmd::Table { dir, timing, speed } => cmd::table::run(&dir, timing, speed)?,
+        Cmd::Table {
+            dir,
+            timing,
+            speed,
+            paired,
+        } => cmd::table::run(&dir, timing, speed, &paired)?,
+        Cmd::Paired { a, b } => cmd::paired::run_files(&a, &b)?,
         Cmd::Plot {
             dir,
             extra_x,

@@ -81,6 +81,18 @@ def test_yaw_error_is_modulo_pi_and_split_by_nut_yaw(tmp_path):
     assert "> 90 [n 1, yaw err mean 30.0 median 30.0 deg, lateral mean 25.0 mm, aligned 0/1]" in line
     assert "never closed 1" in line and "successes 1" in line
     assert "lifted the nut 1, brought it within 3 cm of the peg 1 (yaw off the peg there: 10 deg)" in line
+    # Closed from step 3 and step 2 of 6: one attempt of 3 and one of 4 steps, neither counts.
+    assert [r["attempts"] for r in rows] == [0, 0]
+    assert "grasp attempts (closed >= 5 steps) per episode mean 0.0" in line
+
+
+def test_grasp_attempts_are_closed_runs_of_five_steps_or_more():
+    closed, opened = [1.0] * 5, [0.0] * 3
+    # Two attempts; a 4-step flicker does not count; a run at the very end does.
+    assert sg.grasp_attempts(closed + opened + [1.0] * 4 + opened + closed + [1.0]) == 2
+    assert sg.grasp_attempts(opened + closed) == 1
+    assert sg.grasp_attempts([0.6] * 4 + [0.4] + [0.6] * 4) == 0
+    assert sg.grasp_attempts([]) == 0
 
 
 def test_demos_are_read_at_their_first_closing_step(tmp_path):

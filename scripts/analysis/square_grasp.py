@@ -14,6 +14,8 @@ Second, for each traced episode that lifts the nut (its centre more than 5 cm ab
 height), where the lifted nut comes closest to the square peg: the horizontal distance and the
 nut's yaw error modulo pi/2 (the square nut fits the peg in four ways; it must be within a few
 degrees to slide down). A missed grasp shows in the first measure, a nut held askew in the second.
+Third, per traced episode, the grasp attempts: runs of at least 5 consecutive closing commands
+(a policy that misses re-opens and tries again).
 
 Observation fields used (Square's ``object``, robosuite's object-state, 14 numbers; the offsets
 were checked against the expert's plan: at its grasps [0] is -0.062 or +0.062 and [1] is 0):
@@ -48,6 +50,21 @@ ALIGNED_LATERAL_M = 0.01
 PEG_XY = (0.23, 0.10)
 NUT_REST_Z = 0.83
 LIFTED_Z = NUT_REST_Z + 0.05
+# A grasp attempt: the gripper command stays closed for at least this many steps (shorter
+# closed runs are a keypose's command flickering, not a grasp).
+ATTEMPT_MIN_STEPS = 5
+
+
+def grasp_attempts(commands):
+    """Runs of at least ATTEMPT_MIN_STEPS consecutive closing commands in a gripper command list."""
+    runs, k = 0, 0
+    for c in list(commands) + [0.0]:
+        if c > CLOSE:
+            k += 1
+        else:
+            runs += k >= ATTEMPT_MIN_STEPS
+            k = 0
+    return runs
 
 
 def quat_yaw(q):
@@ -101,7 +118,8 @@ def trace_rows(trace_dir):
         obj = step["obs"][OBJECT_START:OBJECT_START + 14]
         yaw, lat, nut = grasp_errors(obj)
         rows.append({"name": os.path.basename(path), "yaw_err": yaw, "lateral": lat, "nut_yaw": nut,
-                     "success": bool(t["success"]), "t": step["t"], "peg": peg_approach(t["steps"][step["t"]:])})
+                     "success": bool(t["success"]), "t": step["t"], "peg": peg_approach(t["steps"][step["t"]:]),
+                     "attempts": grasp_attempts(s["action"][7] for s in t["steps"])})
     return rows, never
 
 
@@ -141,6 +159,8 @@ def summary(label, rows, never=0):
     if "peg" in (rows[0] if rows else {}):
         peg = "; lifted the nut %d, brought it within 3 cm of the peg %d (yaw off the peg there: %s deg)" % (
             len(lifted), len(near), ", ".join("%.0f" % p[1] for p in near) or "-")
+        peg += "; grasp attempts (closed >= %d steps) per episode mean %.1f" % (
+            ATTEMPT_MIN_STEPS, sum(r["attempts"] for r in rows) / len(rows))
     return (f"{label}: all [{part(rows)}]; |nut yaw| <= 90 [{part(inner)}]; > 90 [{part(outer)}]"
             f"; successes {sum(r['success'] for r in rows)}{extra}{peg}")
 
@@ -164,8 +184,9 @@ def main(argv=None):
         if args.rows:
             for r in rows:
                 peg = "peg: never lifted" if r["peg"] is None else "peg: %.3f m, yaw off %.1f" % r["peg"]
-                print("  %s t %3d  nut yaw %7.1f  yaw err %5.1f  lateral %5.1f mm  %s  success %s" % (
-                    r["name"], r["t"], r["nut_yaw"], r["yaw_err"], 1000 * r["lateral"], peg, r["success"]))
+                print("  %s t %3d  nut yaw %7.1f  yaw err %5.1f  lateral %5.1f mm  %s  attempts %d  success %s" % (
+                    r["name"], r["t"], r["nut_yaw"], r["yaw_err"], 1000 * r["lateral"], peg, r["attempts"],
+                    r["success"]))
     return 0
 
 

@@ -10,6 +10,7 @@ pub mod check_task;
 pub mod collect;
 pub mod eval;
 pub mod keyposes;
+pub mod paired;
 pub mod plot;
 pub mod policies;
 pub mod regress;

@@ -463,10 +463,16 @@ pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> 
     Ok((table, res))
 }
 
-/// `segbench table DIR [--timing] [--speed]`: prints the Markdown table and writes the
-/// table files (with `--timing`, also the success / time table, [`super::timing_table`];
-/// with `--speed`, the speed / DTE-branch diagnostics, [`super::speed_table`]).
-pub fn run(dir: &Path, timing: bool, speed: bool) -> Result<(), HarnessError> {
+/// `segbench table DIR [--timing] [--speed] [--paired A,B ...]`: prints the Markdown table
+/// and writes the table files (with `--timing`, also the success / time table,
+/// [`super::timing_table`]; with `--speed`, the speed / DTE-branch diagnostics,
+/// [`super::speed_table`]; with `--paired`, rows compared episode by episode,
+/// [`super::paired`]).
+pub fn run(dir: &Path, timing: bool, speed: bool, paired: &[String]) -> Result<(), HarnessError> {
+    let pairs = paired
+        .iter()
+        .map(|p| super::paired::parse_pair(p))
+        .collect::<Result<Vec<_>, _>>()?;
     let (table, res) = write_tables(dir)?;
     for s in &res.skipped {
         eprintln!("skipped {s}");
@@ -487,6 +493,11 @@ pub fn run(dir: &Path, timing: bool, speed: bool) -> Result<(), HarnessError> {
             "wrote {}",
             dir.join(super::speed_table::SPEED_FILE).display()
         );
+    }
+    if !pairs.is_empty() {
+        println!();
+        print!("{}", super::paired::write_paired(dir, &res, &pairs)?);
+        println!("wrote {}", dir.join(super::paired::PAIRED_FILE).display());
     }
     println!(
         "wrote {}",

@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use segbench::cmd::paired::{sweep_pairs, write_paired, PairedCount, PAIRED_FILE};
 use segbench::cmd::plot::{curves, default_curves, plot_sweep};
 use segbench::cmd::speed_table::speed_markdown;
 use segbench::cmd::table::{build_table, write_tables};
@@ -430,4 +431,75 @@ fn a_missing_or_renamed_field_names_file_and_field() {
     std::fs::remove_file(&resolved).unwrap();
     let e = write_tables(r).unwrap_err().to_string();
     assert!(e.contains(&resolved.display().to_string()), "{e}");
+}
+
+#[test]
+fn paired_rows_count_hand_checked_discordant_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = dir.path();
+    let none: &[(&str, &str)] = &[];
+    let rand = &[("mode", "rand")];
+    // Episode i succeeds when i < successes: SegDiff solves 8 of A seed 0, RAND the first 5
+    // of them, so 3 discordant pairs, all SegDiff's. B and seed 1 have no RAND partner.
+    write_eval(r, A, "SegDiff", 0, 50, 0, 8, 10, none, 25);
+    write_eval(r, A, "SegDiff", 0, 50, 1, 6, 10, none, 25);
+    write_eval(r, B, "SegDiff", 0, 50, 0, 10, 10, none, 25);
+    write_eval(r, A, "RAND", 1, 50, 0, 5, 10, rand, 25);
+    write_order_with(r, &[A, B], &["SegDiff", "RAND"], vec![]);
+    let res = load_results(r).unwrap();
+    let rows = sweep_pairs(r, &res, "SegDiff", "RAND").unwrap();
+    let tasks: Vec<&str> = rows.iter().map(|(t, _)| t.as_str()).collect();
+    assert_eq!(tasks, [A, "pooled"]);
+    let want = PairedCount {
+        episodes: 10,
+        a_successes: 8,
+        b_successes: 5,
+        a_only: 3,
+        b_only: 0,
+        unpaired: 0,
+    };
+    assert_eq!(rows[0].1, want);
+    assert_eq!(rows[1].1, want);
+    // 3 of 3 discordant pairs one way: 2 * (1/2)^3.
+    assert!((want.p_value() - 0.25).abs() < 1e-12);
+    let md = write_paired(r, &res, &[("SegDiff".into(), "RAND".into())]).unwrap();
+    assert!(
+        md.contains("| reach_target | 10 | 80.0% | 50.0% | 3 | 0 | 0.25 |"),
+        "{md}"
+    );
+    assert_eq!(std::fs::read_to_string(r.join(PAIRED_FILE)).unwrap(), md);
+    // A row the sweep does not have names the rows it does.
+    let e = sweep_pairs(r, &res, "SegDiff", "INV")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("INV") && e.contains("SegDiff, RAND"), "{e}");
+}
+
+#[test]
+fn the_cli_pairs_two_eval_files_and_refuses_a_task_mismatch() {
+    use crate::common::{segbench, text};
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b, c) = (
+        dir.path().join("a.json"),
+        dir.path().join("b"),
+        dir.path().join("c.json"),
+    );
+    write_result(&a, &eval_info(A, 9, 12, None)).unwrap();
+    write_result(&b.join(EVAL_INFO), &eval_info(A, 2, 12, None)).unwrap();
+    write_result(&c, &eval_info(B, 2, 12, None)).unwrap();
+    // A directory stands for its eval_info.json; 7 discordant pairs one way: 2 / 128.
+    let o = segbench(&["paired", a.to_str().unwrap(), b.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("| reach_target | 12 | 75.0% | 16.7% | 7 | 0 | 0.0156 |"),
+        "{out}"
+    );
+    let o = segbench(&["paired", a.to_str().unwrap(), c.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("lift_cube-v0") && text(&o).contains("reach_target-v0"),
+        "{}",
+        text(&o)
+    );
 }

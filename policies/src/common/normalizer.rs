@@ -246,6 +246,17 @@ impl Default for NormConfig {
     }
 }
 
+impl NormConfig {
+    /// No floor: every range is the data's own (diffusion_policy's normaliser; a constant
+    /// dimension still gets [`RANGE_EPS`]'s rule). The SegDiff `paper` profile's setting.
+    pub fn unfloored() -> Self {
+        NormConfig {
+            obs_range_floor: 0.0,
+            action_range_floor: 0.0,
+        }
+    }
+}
+
 /// Fits a min-max normalizer on rows of `dim` values with a floor on each range.
 pub fn fit_normalizer(data: &[f32], dim: usize, floor: f32) -> Result<MinMaxNormalizer> {
     let fitted = MinMaxNormalizer::fit(data, dim)?;

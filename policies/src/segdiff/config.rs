@@ -18,6 +18,7 @@ use crate::diffusion::schedule::DiffusionConfig;
 use crate::diffusion::train::TrainConfig;
 use crate::nets::{NetConfig, TransformerConfig};
 use crate::segdiff::dte::DteMode;
+use crate::segdiff::keypose_hold::{FingerRange, FingerReading};
 use crate::segdiff::time_aware::BufferUpdate;
 
 /// Which statistic of the training-set reconstruction RMSE is the DTE threshold delta.
@@ -212,6 +213,17 @@ pub struct SegDiffInference {
     /// `delta_r` and the segment never ends. 0 (default) keeps the paper's rule only.
     #[serde(skip_serializing_if = "is_zero")]
     pub settle_steps: usize,
+    /// How the keypose hold maps robosuite's finger position (`robot0_gripper_qpos`) to a
+    /// closure ([`FingerReading`]): `data` (default) between the demonstrations' extremes
+    /// of the first finger, `normaliser` between the observation normaliser's floored
+    /// range (the reading before the data range existed), `off` no reading (a hold lasts
+    /// one step). Native tasks read their `gripper` field whatever this says.
+    #[serde(skip_serializing_if = "FingerReading::is_default")]
+    pub finger_reading: FingerReading,
+    /// `[closed, open]` finger positions (metres) for `finger_reading = "data"`, instead of
+    /// the checkpoint's (checkpoints written before it was stored have none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finger_range: Option<[f32; 2]>,
 }
 
 /// Serde helper: settings whose default is 0 stay out of serialised configs, so adding
@@ -233,6 +245,8 @@ impl Default for SegDiffInference {
             keypose_hold: 10,
             gripper_tolerance: 0.25,
             settle_steps: 0,
+            finger_reading: FingerReading::Data,
+            finger_range: None,
         }
     }
 }
@@ -261,6 +275,9 @@ impl SegDiffInference {
                 self.n_exec,
                 format!("1 ..= {} (less than interp_len L)", interp_len - 1),
             ));
+        }
+        if let Some(r) = self.finger_range {
+            FingerRange::from_option(r)?;
         }
         if !(self.delta_r > 0.0 && self.delta_r.is_finite()) {
             return Err(EngineError::invalid(
@@ -318,7 +335,8 @@ impl Default for SegDiffConfig {
 
 impl SegDiffConfig {
     /// Paper profile (RLBench column): transformer d 256 / ff 1024, K 50, batch 128,
-    /// lr 1e-4, weight decay 1e-4, 100k iterations, L 25, eta 0.25, delta max, SS 50, IS 10.
+    /// lr 1e-4, weight decay 1e-4, 100k iterations, L 25, eta 0.25, delta max, SS 50, IS 10,
+    /// min-max normalisation without a range floor (README deviation 5).
     pub fn paper() -> Self {
         let diffusion = DiffusionConfig {
             num_train_timesteps: 50,
@@ -329,7 +347,7 @@ impl SegDiffConfig {
             interp_len: 25,
             interpolation: Interpolation::Cubic,
             keypose: KeyposeConfig::default(),
-            normalizer: NormConfig::default(),
+            normalizer: NormConfig::unfloored(),
             net: NetConfig::Transformer(TransformerConfig::paper()),
             diffusion,
             train: TrainConfig {
@@ -357,6 +375,8 @@ impl SegDiffConfig {
     pub fn quick() -> Self {
         let mut c = Self::paper();
         c.interp_len = 10;
+        // README deviation 5: the floored ranges (the paper profile has none).
+        c.normalizer = NormConfig::default();
         c.net = NetConfig::Transformer(TransformerConfig::quick());
         c.batch_size = 64;
         c.train_steps = 1000;
@@ -454,6 +474,9 @@ impl InferenceOverrides for SegDiffInference {
     fn check(&self) -> Result<()> {
         if !(0.0..=1.0).contains(&self.eta) {
             return Err(EngineError::invalid("eta", self.eta, "a number in [0, 1]"));
+        }
+        if let Some(r) = self.finger_range {
+            FingerRange::from_option(r)?;
         }
         if !(self.delta_r > 0.0 && self.delta_r.is_finite()) {
             return Err(EngineError::invalid(

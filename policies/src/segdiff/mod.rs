@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod config;
 pub mod dte;
+pub mod keypose_hold;
 pub mod model;
 pub mod policy;
 pub mod recon;

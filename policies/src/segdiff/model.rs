@@ -20,6 +20,7 @@ use crate::common::params::ParamStore;
 use crate::cond_model::{CondModel, CondModelSpec, TrainProgress};
 use crate::samples::SampleSet;
 use crate::segdiff::config::{ReconStats, SegDiffConfig, SegDiffInference};
+use crate::segdiff::keypose_hold::FingerRange;
 use crate::segdiff::policy::SegDiffPolicy;
 use crate::segdiff::recon::{InferenceRecon, ReconSource};
 use crate::segdiff::samples::build_segdiff_samples;
@@ -54,6 +55,11 @@ pub struct SegDiffMeta {
     /// [`crate::segdiff::speed`]); absent in checkpoints written before it existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub demo_speed: Option<PhaseSpeeds>,
+    /// The demonstrations' extremes of the first robosuite finger, where the keypose hold
+    /// reads the gripper ([`crate::segdiff::keypose_hold`]); absent for layouts without
+    /// `robot0_gripper_qpos` and in checkpoints written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub finger_range: Option<FingerRange>,
 }
 
 /// A trained SegDiff model.
@@ -151,6 +157,7 @@ pub fn train_segdiff(
         train_samples: samples.n,
         final_loss: last_loss,
         demo_speed,
+        finger_range: FingerRange::of_demos(data.episodes, data.obs_layout),
     };
     Ok((
         SegDiffModel {
@@ -251,6 +258,7 @@ impl RegisteredModel for SegDiffModel {
                 "final_loss": self.meta.final_loss,
                 "recon": self.meta.recon,
                 "demo_speed": self.meta.demo_speed,
+                "finger_range": self.meta.finger_range,
             }),
         }
     }

@@ -7,7 +7,7 @@
 //!    gripper reaches the keypose's command (at most `keypose_hold` steps). The paper leaves
 //!    what happens at arrival implicit; executing the keypose is what makes gripper toggles
 //!    happen at all, since every prediction executes its first point and a segment's gripper
-//!    command changes only at its last one;
+//!    command changes only at its last one ([`crate::segdiff::keypose_hold`]);
 //! 2. DDIM-invert the buffers that need a prior (IS steps, conditioned on the new
 //!    observation) in one batch;
 //! 3. denoise `[random noise rows; inverted rows]` in one batched pass (SS steps), giving
@@ -32,7 +32,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use segbench_core::traj::resample_actions;
-use segbench_core::{Action, ObsHistory, ObsLayout, PlannedTrajectory, Telemetry};
+use segbench_core::{Action, ObsHistory, PlannedTrajectory, Telemetry};
 
 use crate::codec::{decode_all, encode_all};
 use crate::common::error::{EngineError, Result};
@@ -40,6 +40,7 @@ use crate::common::random::randn;
 use crate::common::slots::{slot_policy, SlotState, Slots};
 use crate::segdiff::config::SegDiffInference;
 use crate::segdiff::dte::{combine, Branch};
+use crate::segdiff::keypose_hold::{FingerRange, GripperReading, Hold};
 use crate::segdiff::model::{SegDiffModel, POLICY_NAME};
 use crate::segdiff::recon::InferenceRecon;
 use crate::segdiff::speed;
@@ -112,100 +113,6 @@ struct NextBuffer {
     duration: Option<f32>,
 }
 
-/// A keypose executed after its segment ended (module header, step 1).
-#[derive(Debug, Clone, Copy)]
-struct Hold {
-    keypose: Action,
-    /// Hold steps left.
-    left: usize,
-    /// Observed gripper closure at the previous hold step (None on the first).
-    last_gripper: Option<f32>,
-    /// Closure at the first hold step (None before it): a lagging reading must have
-    /// travelled from it before it can count as settled (see [`GripperReading::lags`]).
-    start: Option<f32>,
-}
-
-/// Where the keypose hold reads the gripper's closure (0 open .. 1 closed) from.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum GripperReading {
-    /// A `gripper` field that is the closure itself (the native tasks).
-    Closure(usize),
-    /// robomimic's `robot0_gripper_qpos` (robosuite): the first finger's position, mapped
-    /// to a closure between the training data's extremes of that finger (`open`: the end
-    /// the fingers start from, robosuite's grippers open at their largest position).
-    Finger {
-        index: usize,
-        open: f32,
-        closed: f32,
-    },
-}
-
-impl GripperReading {
-    /// The reading for a layout, from the fitted observation normaliser's per-dimension
-    /// range; `None` when the layout has neither field or the finger never moved in the
-    /// training data (no range to map).
-    fn for_layout(layout: &ObsLayout, obs_min: &[f32], obs_max: &[f32]) -> Option<Self> {
-        if let Ok(g) = layout.field("gripper") {
-            return Some(Self::Closure(g.start));
-        }
-        let f = layout.field("robot0_gripper_qpos").ok()?;
-        let (open, closed) = (*obs_max.get(f.start)?, *obs_min.get(f.start)?);
-        (open - closed > FINGER_MIN_RANGE).then_some(Self::Finger {
-            index: f.start,
-            open,
-            closed,
-        })
-    }
-
-    /// The closure in `obs`, 0 open .. 1 closed (clamped for a finger).
-    fn closure(&self, obs: &[f32]) -> f32 {
-        match *self {
-            Self::Closure(i) => obs[i],
-            Self::Finger {
-                index,
-                open,
-                closed,
-            } => ((open - obs[index]) / (open - closed)).clamp(0.0, 1.0),
-        }
-    }
-
-    /// Whether the reading trails the command by a few steps: robosuite's fingers barely
-    /// move in the first steps after a new command (measured on Square: 0.040, 0.039,
-    /// 0.039, 0.038, 0.036 m over the five steps after a close), so "has not moved" there
-    /// means "not started", not "stopped by an object", until the fingers have travelled
-    /// [`FINGER_STARTED`] from where the hold began.
-    fn lags(&self) -> bool {
-        matches!(self, Self::Finger { .. })
-    }
-}
-
-/// A gripper that moved less than this (0..1 units) in a step has settled, e.g. fingers
-/// stopped by a grasped object short of the commanded closure.
-const GRIPPER_SETTLED: f32 = 0.01;
-
-/// A finger whose training range is narrower than this (metres) gives no closure reading.
-const FINGER_MIN_RANGE: f32 = 1e-4;
-
-/// Closure travel (0..1 units) after which a lagging reading has started to move: a tenth of
-/// the fingers' range (2.5 mm on Square), beyond the first steps' creep.
-const FINGER_STARTED: f32 = 0.1;
-
-/// [`SegDiffPolicy::hold_done`] on its inputs: the reading, the hold so far, this step's
-/// observation and the closure tolerance.
-fn hold_done(reading: Option<GripperReading>, hold: &Hold, obs: &[f32], tolerance: f32) -> bool {
-    let Some(g) = reading else { return true };
-    let now = g.closure(obs);
-    let reached = (now - hold.keypose.gripper()).abs() <= tolerance;
-    let started = !g.lags()
-        || hold
-            .start
-            .is_some_and(|s| (now - s).abs() >= FINGER_STARTED);
-    let settled = hold
-        .last_gripper
-        .is_some_and(|prev| (now - prev).abs() < GRIPPER_SETTLED);
-    reached || (settled && started)
-}
-
 /// An end effector that moved less than this (metres) in a step counts as still (the
 /// settled-arrival rule).
 const SETTLE_EPS: f32 = 0.001;
@@ -275,7 +182,17 @@ impl SegDiffPolicy {
             })?;
         let eef_pos = f.start..f.start + f.len;
         let norm = &model.model.spec.obs_norm;
-        let gripper = GripperReading::for_layout(layout, &norm.input_min, &norm.input_max);
+        let range = match inference.finger_range {
+            Some(r) => Some(FingerRange::from_option(r)?),
+            None => model.meta.finger_range,
+        };
+        let gripper = GripperReading::for_layout(
+            layout,
+            inference.finger_reading,
+            range,
+            &norm.input_min,
+            &norm.input_max,
+        )?;
         let recon = model.recon_in_use();
         let delta = inference.delta.resolve(&recon.stats);
         Ok(SegDiffPolicy {
@@ -294,10 +211,11 @@ impl SegDiffPolicy {
         self.delta
     }
 
-    /// What eval_info.json records about the threshold: delta, the statistic it is, and
-    /// the measurement it came from (IS / SS, sample count, where it was read or measured).
-    pub fn delta_info(&self) -> serde_json::Value {
-        serde_json::json!({
+    /// What eval_info.json records about the policy: the threshold (delta, the statistic
+    /// it is, the measurement it came from: IS / SS, sample count, where it was read or
+    /// measured) and, on robosuite, the finger range the keypose hold reads.
+    pub fn policy_info(&self) -> serde_json::Value {
+        let mut info = serde_json::json!({
             "delta": self.delta,
             "delta_statistic": self.inference.delta.to_string(),
             "recon": {
@@ -311,7 +229,16 @@ impl SegDiffPolicy {
             },
             "inversion_steps": self.inference.inversion_steps,
             "sampling_steps": self.inference.sampling_steps,
-        })
+        });
+        // Only where fingers are read, so native tasks' eval_info.json is unchanged.
+        if let Some(GripperReading::Finger { range, .. }) = self.gripper {
+            info["finger_reading"] = serde_json::json!({
+                "reading": self.inference.finger_reading,
+                "open": range.open,
+                "closed": range.closed,
+            });
+        }
+        info
     }
 
     /// The inference settings in use.
@@ -385,29 +312,13 @@ impl SegDiffPolicy {
         )
     }
 
-    /// Has the observed gripper reached the keypose's command, or settled short of it (a
-    /// grasped object stops the fingers)? A reading that lags the command settles only once
-    /// it has moved. Layouts with no gripper reading count as done after one step.
-    fn hold_done(&self, hold: &Hold, obs: &[f32]) -> bool {
-        hold_done(self.gripper, hold, obs, self.inference.gripper_tolerance)
-    }
-
     /// Keypose execution at a segment's end (see the module header, step 1): returns the
     /// keypose to execute this step, if any, updating the slot's hold and buffer.
     fn keypose_step(&mut self, i: usize, obs: &[f32]) -> Option<Action> {
         if let Some(hold) = self.slots[i].hold {
-            if hold.left > 0 && !self.hold_done(&hold, obs) {
-                let now = self.gripper.map(|g| g.closure(obs));
-                self.slots[i].hold = Some(Hold {
-                    left: hold.left - 1,
-                    last_gripper: now,
-                    start: hold.start.or(now),
-                    ..hold
-                });
-                return Some(hold.keypose);
-            }
-            self.slots[i].hold = None;
-            return None;
+            let next = hold.advance(self.gripper, obs, self.inference.gripper_tolerance);
+            self.slots[i].hold = next;
+            return next.map(|_| hold.keypose);
         }
         if !self.arrived(&self.slots[i], obs) {
             return None;
@@ -418,12 +329,7 @@ impl SegDiffPolicy {
         if self.inference.keypose_hold == 0 {
             return None;
         }
-        slot.hold = Some(Hold {
-            keypose: k,
-            left: self.inference.keypose_hold - 1,
-            last_gripper: None,
-            start: None,
-        });
+        slot.hold = Some(Hold::new(k, self.inference.keypose_hold - 1));
         Some(k)
     }
 
@@ -649,7 +555,7 @@ slot_policy!(
     SegDiffPolicy,
     POLICY_NAME,
     |p| p.model.meta.config.n_obs_steps,
-    info = |p| p.delta_info()
+    info = |p| p.policy_info()
 );
 
 /// Branch names in table order (for counters).
@@ -659,8 +565,7 @@ pub fn branch_names() -> Vec<&'static str> {
 
 #[cfg(test)]
 mod tests {
-    use super::{hold_done, segment_ended, GripperReading, Hold};
-    use segbench_core::{Action, ObsLayout};
+    use super::segment_ended;
 
     const K: [f32; 3] = [0.2, 0.4, 1.05];
     /// 3.3 cm short of the keypose, as robosuite's OSC settles at Can's carry keypose.
@@ -680,111 +585,5 @@ mod tests {
         assert!(!segment_ended(SHORT, K, Some(K), 4, 0.01, 5));
         assert!(!segment_ended(SHORT, K, Some(SHORT), 50, 0.01, 5));
         assert!(!segment_ended(SHORT, K, None, 50, 0.01, 5));
-    }
-
-    fn robomimic_layout() -> ObsLayout {
-        ObsLayout::from_sizes(&[
-            ("robot0_eef_pos", 3),
-            ("robot0_eef_quat", 4),
-            ("robot0_gripper_qpos", 2),
-            ("object", 3),
-        ])
-    }
-
-    #[test]
-    fn the_gripper_is_read_from_the_closure_field_or_the_first_finger() {
-        let native = ObsLayout::from_sizes(&[("eef_pos", 3), ("gripper", 1), ("object", 3)]);
-        let none = [0.0; 7];
-        assert_eq!(
-            GripperReading::for_layout(&native, &none, &none),
-            Some(GripperReading::Closure(3))
-        );
-        // The finger's training range: 0.04 (open) .. 0.015 (closed on the nut's handle).
-        let mut lo = [0.0; 12];
-        let mut hi = [0.0; 12];
-        lo[7] = 0.015;
-        hi[7] = 0.04;
-        let g = GripperReading::for_layout(&robomimic_layout(), &lo, &hi).unwrap();
-        assert_eq!(
-            g,
-            GripperReading::Finger {
-                index: 7,
-                open: 0.04,
-                closed: 0.015
-            }
-        );
-        let mut obs = [0.0; 12];
-        obs[7] = 0.04;
-        assert_eq!(g.closure(&obs), 0.0);
-        obs[7] = 0.0275;
-        assert!((g.closure(&obs) - 0.5).abs() < 1e-6);
-        obs[7] = 0.001; // past the training range (closed on nothing): clamped
-        assert_eq!(g.closure(&obs), 1.0);
-        // A finger that never moved in the data, or no gripper field at all: no reading.
-        assert_eq!(
-            GripperReading::for_layout(&robomimic_layout(), &hi, &hi),
-            None
-        );
-        let bare = ObsLayout::from_sizes(&[("robot0_eef_pos", 3), ("object", 3)]);
-        assert_eq!(GripperReading::for_layout(&bare, &none, &none), None);
-    }
-
-    /// Replays a hold over finger positions the way `keypose_step` updates it; returns the
-    /// number of steps it lasted (the arrival step included).
-    fn hold_steps(reading: Option<GripperReading>, fingers: &[f32], cap: usize) -> usize {
-        let keypose = Action::new([0.0; 3], [0.0, 0.0, 0.0, 1.0], 1.0);
-        let mut hold = Hold {
-            keypose,
-            left: cap - 1,
-            last_gripper: None,
-            start: None,
-        };
-        let mut steps = 1;
-        for &f in fingers {
-            let mut obs = [0.0; 12];
-            obs[7] = f;
-            if hold.left == 0 || hold_done(reading, &hold, &obs, 0.25) {
-                break;
-            }
-            let now = reading.map(|g| g.closure(&obs));
-            hold = Hold {
-                left: hold.left - 1,
-                last_gripper: now,
-                start: hold.start.or(now),
-                ..hold
-            };
-            steps += 1;
-        }
-        steps
-    }
-
-    #[test]
-    fn a_lagging_finger_holds_the_keypose_until_it_has_closed() {
-        let g = Some(GripperReading::Finger {
-            index: 7,
-            open: 0.04,
-            closed: 0.015,
-        });
-        // Measured on Square after a close command: still for two steps, then closing onto
-        // the handle, stopping at 0.016.
-        let fingers = [
-            0.040, 0.039, 0.039, 0.038, 0.036, 0.033, 0.029, 0.024, 0.020, 0.017, 0.016, 0.016,
-        ];
-        let held = hold_steps(g, &fingers, 20);
-        // Until the fingers reach the command's closure (within 0.25: 0.0212 m), not the
-        // second step's "no motion".
-        assert_eq!(held, 9, "held {held} steps");
-        // The cap still bounds it, and without a reading the hold is one step (the old rule).
-        assert_eq!(hold_steps(g, &fingers, 4), 4);
-        assert_eq!(hold_steps(None, &fingers, 20), 1);
-        // Fingers stopped by an object short of the command settle once they have started.
-        let short = [0.040, 0.039, 0.036, 0.032, 0.030, 0.030, 0.030];
-        assert_eq!(hold_steps(g, &short, 20), 6);
-        // A closure field (native tasks) keeps the rule without the lag allowance: no motion
-        // on the second step ends the hold.
-        assert_eq!(
-            hold_steps(Some(GripperReading::Closure(7)), &[0.0, 0.0, 0.0], 20),
-            2
-        );
     }
 }
