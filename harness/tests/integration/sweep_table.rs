@@ -148,6 +148,14 @@ fn write_order_with(root: &Path, tasks: &[&str], labels: &[&str], paper: Vec<Pap
 const A: &str = "reach_target-v0";
 const B: &str = "lift_cube-v0";
 
+/// SegDiff on A (seed 0 8/10, seed 1 6/10) and B (seed 0 10/10); RAND on A seed 0 (5/10).
+fn write_segdiff_and_rand(r: &Path) {
+    write_eval(r, A, "SegDiff", 0, 50, 0, 8, 10, &[], 25);
+    write_eval(r, A, "SegDiff", 0, 50, 1, 6, 10, &[], 25);
+    write_eval(r, B, "SegDiff", 0, 50, 0, 10, 10, &[], 25);
+    write_eval(r, A, "RAND", 1, 50, 0, 5, 10, &[("mode", "rand")], 25);
+}
+
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 5e-5
 }
@@ -156,14 +164,9 @@ fn close(a: f64, b: f64) -> bool {
 fn table_matches_hand_computed_numbers() {
     let dir = tempfile::tempdir().unwrap();
     let r = dir.path();
-    let none: &[(&str, &str)] = &[];
-    let rand = &[("mode", "rand")];
     // SegDiff: A 8/10 and 6/10, B 10/10 and 9/10. RAND: A seed 0 only, 5/10; no B.
-    write_eval(r, A, "SegDiff", 0, 50, 0, 8, 10, none, 25);
-    write_eval(r, A, "SegDiff", 0, 50, 1, 6, 10, none, 25);
-    write_eval(r, B, "SegDiff", 0, 50, 0, 10, 10, none, 25);
-    write_eval(r, B, "SegDiff", 0, 50, 1, 9, 10, none, 25);
-    write_eval(r, A, "RAND", 1, 50, 0, 5, 10, rand, 25);
+    write_segdiff_and_rand(r);
+    write_eval(r, B, "SegDiff", 0, 50, 1, 9, 10, &[], 25);
     // The paper's number for one cell is printed beside ours.
     let paper = PaperCell {
         variant: "SegDiff".into(),
@@ -437,14 +440,9 @@ fn a_missing_or_renamed_field_names_file_and_field() {
 fn paired_rows_count_hand_checked_discordant_episodes() {
     let dir = tempfile::tempdir().unwrap();
     let r = dir.path();
-    let none: &[(&str, &str)] = &[];
-    let rand = &[("mode", "rand")];
     // Episode i succeeds when i < successes: SegDiff solves 8 of A seed 0, RAND the first 5
     // of them, so 3 discordant pairs, all SegDiff's. B and seed 1 have no RAND partner.
-    write_eval(r, A, "SegDiff", 0, 50, 0, 8, 10, none, 25);
-    write_eval(r, A, "SegDiff", 0, 50, 1, 6, 10, none, 25);
-    write_eval(r, B, "SegDiff", 0, 50, 0, 10, 10, none, 25);
-    write_eval(r, A, "RAND", 1, 50, 0, 5, 10, rand, 25);
+    write_segdiff_and_rand(r);
     write_order_with(r, &[A, B], &["SegDiff", "RAND"], vec![]);
     let res = load_results(r).unwrap();
     let rows = sweep_pairs(r, &res, "SegDiff", "RAND").unwrap();

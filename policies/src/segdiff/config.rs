@@ -543,5 +543,39 @@ mod tests {
         assert_eq!(ov("delta", "0.5").unwrap().delta, DeltaSpec::Value(0.5));
         assert!(ov("mode", "bogus").unwrap_err().to_string().contains("dte"));
         assert!(ov("eta", "7").unwrap_err().to_string().contains("eta"));
+        // The finger reading: names, an explicit range, and a bad range named.
+        assert_eq!(
+            ov("finger_reading", "off").unwrap().finger_reading,
+            FingerReading::Off
+        );
+        assert!(ov("finger_reading", "bogus")
+            .unwrap_err()
+            .to_string()
+            .contains("normaliser"));
+        let r = ov("finger_range", "[0.02, 0.04]").unwrap();
+        assert_eq!(r.finger_range, Some([0.02, 0.04]));
+        let mut c = SegDiffConfig::quick();
+        c.inference.finger_range = Some([0.04, 0.02]);
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("finger_range"));
+    }
+
+    #[test]
+    fn the_paper_profile_has_no_range_floor_and_defaults_stay_out_of_keys() {
+        // README deviation 5: the floor is ours, so `paper` has none; `quick` (and
+        // `robomimic_mid`, built on it) keep it.
+        assert_eq!(SegDiffConfig::paper().normalizer, NormConfig::unfloored());
+        assert_eq!(SegDiffConfig::quick().normalizer, NormConfig::default());
+        assert_eq!(
+            SegDiffConfig::robomimic_mid().normalizer,
+            NormConfig::default()
+        );
+        // The finger options at their defaults are not serialised, so the content keys of
+        // every existing sweep are unchanged.
+        let json = serde_json::to_string(&SegDiffInference::default()).unwrap();
+        assert!(!json.contains("finger"), "{json}");
     }
 }

@@ -97,9 +97,6 @@ impl FingerReading {
     pub fn is_default(&self) -> bool {
         *self == Self::default()
     }
-
-    /// The names, for errors and help.
-    pub const NAMES: &'static str = "data, normaliser or off";
 }
 
 /// Where the keypose hold reads the gripper's closure (0 open .. 1 closed) from.
@@ -211,7 +208,8 @@ impl Hold {
     /// Has the observed gripper reached the keypose's command within `tolerance`, or
     /// settled short of it (a grasped object stops the fingers)? A reading that lags the
     /// command (robosuite's fingers) settles only once it has moved, and holds only a
-    /// [`decisive`] command; with no reading a hold is done at once.
+    /// decisive command (within `tolerance` of open or closed); with no reading a hold is
+    /// done at once.
     pub fn done(&self, reading: Option<GripperReading>, obs: &[f32], tolerance: f32) -> bool {
         let Some(g) = reading else { return true };
         let command = self.keypose.gripper();

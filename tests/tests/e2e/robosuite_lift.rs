@@ -12,6 +12,9 @@
 //! (results/reference/robomimic_report.md). [`FLOOR`] sits above every measurement of that
 //! old setup and well below the new one. Cost on that machine: about 10 CPU-seconds to
 //! collect, 345-370 to train and 80-145 to evaluate, about 8 minutes on a busy core.
+//! The keypose hold's finger reading changed those numbers (same three models, README
+//! deviation 1): 95 / 95 / 100% with a one-step hold, 80 / 85 / 80% reading the normaliser's
+//! floored range, 95 / 75 / 95% with the demos' finger range and decisive commands held.
 //!
 //! Run: `cargo test --release -p segbench-tests --features python --test e2e -- robosuite_lift`.
 
@@ -80,6 +83,18 @@ fn segdiff_lifts_the_cube_in_robosuite() {
     };
     let info = eval(&job, &mut |_| {}).unwrap();
     assert_eq!(info.task, "robosuite_lift-v0");
+    // The keypose hold read the fingers between the demos' own extremes, stored at training:
+    // open about 0.04 m, closed on the 4.2 cm cube about 0.02 m (measured 0.0396 / 0.0203).
+    let fingers = &info.policy_info["finger_reading"];
+    assert_eq!(fingers["reading"], "data", "{fingers}");
+    let (open, closed) = (
+        fingers["open"].as_f64().unwrap(),
+        fingers["closed"].as_f64().unwrap(),
+    );
+    assert!(
+        (0.035..=0.041).contains(&open) && (0.015..=0.025).contains(&closed),
+        "{fingers}"
+    );
     let agg = &info.aggregated;
     let rate = agg.success_rate;
     eprintln!(
