@@ -24,8 +24,8 @@ use crate::common::{collect_reach, eval_results, segbench, segbench_limited, tex
 const KILLS: usize = 24;
 
 /// Starts `segbench args`, kills it with SIGKILL after `after` (unless it finished first);
-/// returns whether it finished on its own.
-fn run_killed(args: &[&str], after: Duration) -> bool {
+/// returns its wall time when it finished on its own.
+fn run_killed(args: &[&str], after: Duration) -> Option<Duration> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_segbench"))
         .args(args)
         .stdout(Stdio::null())
@@ -36,13 +36,13 @@ fn run_killed(args: &[&str], after: Duration) -> bool {
     while t0.elapsed() < after {
         if let Some(status) = child.try_wait().unwrap() {
             assert!(status.success(), "segbench {args:?} failed on its own");
-            return true;
+            return Some(t0.elapsed());
         }
         std::thread::sleep(Duration::from_millis(2));
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    false
+    None
 }
 
 /// Runs `segbench args` to completion; returns its wall time.
@@ -53,12 +53,40 @@ fn run_timed(args: &[&str]) -> Duration {
     t0.elapsed()
 }
 
-/// `KILLS` kill times over `[0, 1.1 t)`, one per stratum, jittered by a seeded generator.
-fn kill_points(t: Duration, seed: u64) -> Vec<Duration> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..KILLS)
-        .map(|i| t.mul_f64(1.1 * (i as f64 + rng.random::<f64>()) / KILLS as f64))
-        .collect()
+/// `KILLS` kill times over `[0, 1.1 t)`, one per stratum, jittered by a seeded generator,
+/// where `t` is the command's uninterrupted wall time: the reference run's at first, then the
+/// shortest a run that finished before its kill took. A reference slowed by a busy machine
+/// or a cold start would otherwise put most kill points past the end (CI, 2026-12-24: 16 of
+/// 24 sweeps finished before their kill).
+struct KillTimes {
+    t: Duration,
+    fractions: Vec<f64>,
+}
+
+impl KillTimes {
+    fn new(t: Duration, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let fractions = (0..KILLS)
+            .map(|i| 1.1 * (i as f64 + rng.random::<f64>()) / KILLS as f64)
+            .collect();
+        KillTimes { t, fractions }
+    }
+
+    /// The `i`-th kill time.
+    fn at(&self, i: usize) -> Duration {
+        self.t.mul_f64(self.fractions[i])
+    }
+
+    /// Records a run that finished on its own in `took`; returns 1 if it did, else 0.
+    fn finished(&mut self, took: Option<Duration>) -> usize {
+        match took {
+            Some(d) => {
+                self.t = self.t.min(d);
+                1
+            }
+            None => 0,
+        }
+    }
 }
 
 /// The files that make one checkpoint, read.
@@ -137,8 +165,10 @@ fn train_killed_anywhere_leaves_the_old_checkpoint_or_the_new_one() {
     assert_ne!(old, new);
 
     let mut finished = 0;
-    for (i, after) in kill_points(t, 18).into_iter().enumerate() {
-        finished += usize::from(run_killed(&train_args(demos, ck_s, "1"), after));
+    let mut kills = KillTimes::new(t, 18);
+    for i in 0..KILLS {
+        let after = kills.at(i);
+        finished += kills.finished(run_killed(&train_args(demos, ck_s, "1"), after));
         let now = checkpoint(&ck).unwrap_or_else(|| panic!("kill {i} at {after:?}: no checkpoint"));
         if now == old {
             assert_eq!(
@@ -181,20 +211,17 @@ fn collect_killed_anywhere_leaves_no_file_or_a_whole_one() {
         let a = args(p);
         let a: Vec<&str> = a.iter().map(String::as_str).collect();
         match after {
-            None => {
-                run_timed(&a);
-                true
-            }
+            None => Some(run_timed(&a)),
             Some(t) => run_killed(&a, t),
         }
     };
-    let t0 = Instant::now();
-    run(&reference, None);
-    let t = t0.elapsed();
+    let t = run(&reference, None).unwrap();
     let whole = std::fs::read(&reference).unwrap();
     let mut finished = 0;
-    for (i, after) in kill_points(t, 7).into_iter().enumerate() {
-        finished += usize::from(run(&path, Some(after)));
+    let mut kills = KillTimes::new(t, 7);
+    for i in 0..KILLS {
+        let after = kills.at(i);
+        finished += kills.finished(run(&path, Some(after)));
         if let Ok(bytes) = std::fs::read(&path) {
             assert!(bytes == whole, "kill {i} at {after:?}: a partial dataset");
             std::fs::remove_file(&path).unwrap();
@@ -266,8 +293,10 @@ fn eval_killed_anywhere_leaves_the_old_result_or_the_new_one() {
     let new = eval_content(&reference).unwrap();
     assert_ne!(eval_content(&out).unwrap(), new);
     let mut finished = 0;
-    for (i, after) in kill_points(t, 29).into_iter().enumerate() {
-        finished += usize::from(run_killed(&eval_args(ck, "6", out_s), after));
+    let mut kills = KillTimes::new(t, 29);
+    for i in 0..KILLS {
+        let after = kills.at(i);
+        finished += kills.finished(run_killed(&eval_args(ck, "6", out_s), after));
         let now = std::fs::read(&out).unwrap_or_else(|_| panic!("kill {i}: no result"));
         if now != old {
             assert_eq!(
@@ -351,11 +380,13 @@ fn a_sweep_killed_anywhere_resumes_to_the_uninterrupted_result() {
     assert!(want.len() >= 4, "{want:?}");
     let work = dir.path().join("work");
     let mut finished = 0;
-    for (i, after) in kill_points(t, 41).into_iter().enumerate() {
+    let mut kills = KillTimes::new(t, 41);
+    for i in 0..KILLS {
+        let after = kills.at(i);
         let _ = std::fs::remove_dir_all(&work);
         let a = sweep(&work);
         let a: Vec<&str> = a.iter().map(String::as_str).collect();
-        finished += usize::from(run_killed(&a, after));
+        finished += kills.finished(run_killed(&a, after));
         // Resumed after the kill, the sweep finishes with the uninterrupted bytes.
         run_timed(&a);
         let got = sweep_outputs(&work);
