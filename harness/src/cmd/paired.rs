@@ -219,6 +219,18 @@ pub fn write_paired(
     res: &SweepResults,
     pairs: &[(String, String)],
 ) -> Result<String, HarnessError> {
+    let md = paired_markdown(root, res, pairs)?;
+    write_paired_file(root, &md)?;
+    Ok(md)
+}
+
+/// Every comparison as one Markdown document, writing nothing: an unknown row or two rows
+/// without a common cell is an error here, before the caller writes any file.
+pub fn paired_markdown(
+    root: &Path,
+    res: &SweepResults,
+    pairs: &[(String, String)],
+) -> Result<String, HarnessError> {
     let mut md = String::from(
         "# Paired comparisons (episode by episode; exact two-sided McNemar test of the \
          discordant pairs)\n",
@@ -227,8 +239,12 @@ pub fn write_paired(
         md.push('\n');
         md.push_str(&markdown(a, b, &sweep_pairs(root, res, a, b)?));
     }
-    write_atomic(&root.join(PAIRED_FILE), md.as_bytes())?;
     Ok(md)
+}
+
+/// Writes [`PAIRED_FILE`] atomically.
+pub fn write_paired_file(root: &Path, md: &str) -> Result<(), HarnessError> {
+    write_atomic(&root.join(PAIRED_FILE), md.as_bytes())
 }
 
 /// `segbench paired A B`: two eval_info.json files (or their directories) compared.

@@ -444,6 +444,14 @@ fn finish_csv(w: csv::Writer<Vec<u8>>) -> Result<String, HarnessError> {
 /// Builds the table of a sweep directory and writes `table.md`, `table.csv` (paper-shaped)
 /// and `cells.csv` (every statistic) into it.
 pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> {
+    let (table, res) = build_tables(root)?;
+    write_table_files(root, &table)?;
+    Ok((table, res))
+}
+
+/// Loads a sweep directory's results and builds its table, writing nothing (so a caller can
+/// check its other arguments against the results before any file changes).
+pub fn build_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> {
     let res = load_results(root)?;
     if res.records.is_empty() {
         return Err(HarnessError::Invalid {
@@ -457,23 +465,35 @@ pub fn write_tables(root: &Path) -> Result<(Table, SweepResults), HarnessError> 
     }
     let mut table = build_table(&res.records, &res.tasks, &res.variants);
     table.paper = res.paper.clone();
+    Ok((table, res))
+}
+
+/// Writes a built table's three files, each atomically.
+fn write_table_files(root: &Path, table: &Table) -> Result<(), HarnessError> {
     write_atomic(&root.join(TABLE_FILES[0]), table.markdown().as_bytes())?;
     write_atomic(&root.join(TABLE_FILES[1]), table.wide_csv()?.as_bytes())?;
     write_atomic(&root.join(TABLE_FILES[2]), table.long_csv()?.as_bytes())?;
-    Ok((table, res))
+    Ok(())
 }
 
 /// `segbench table DIR [--timing] [--speed] [--paired A,B ...]`: prints the Markdown table
 /// and writes the table files (with `--timing`, also the success / time table,
 /// [`super::timing_table`]; with `--speed`, the speed / DTE-branch diagnostics,
 /// [`super::speed_table`]; with `--paired`, rows compared episode by episode,
-/// [`super::paired`]).
+/// [`super::paired`]). Every `--paired` row is checked against the results before any file
+/// is written.
 pub fn run(dir: &Path, timing: bool, speed: bool, paired: &[String]) -> Result<(), HarnessError> {
     let pairs = paired
         .iter()
         .map(|p| super::paired::parse_pair(p))
         .collect::<Result<Vec<_>, _>>()?;
-    let (table, res) = write_tables(dir)?;
+    let (table, res) = build_tables(dir)?;
+    let paired_md = if pairs.is_empty() {
+        None
+    } else {
+        Some(super::paired::paired_markdown(dir, &res, &pairs)?)
+    };
+    write_table_files(dir, &table)?;
     for s in &res.skipped {
         eprintln!("skipped {s}");
     }
@@ -494,9 +514,10 @@ pub fn run(dir: &Path, timing: bool, speed: bool, paired: &[String]) -> Result<(
             dir.join(super::speed_table::SPEED_FILE).display()
         );
     }
-    if !pairs.is_empty() {
+    if let Some(md) = paired_md {
+        super::paired::write_paired_file(dir, &md)?;
         println!();
-        print!("{}", super::paired::write_paired(dir, &res, &pairs)?);
+        print!("{md}");
         println!("wrote {}", dir.join(super::paired::PAIRED_FILE).display());
     }
     println!(

@@ -474,6 +474,26 @@ fn paired_rows_count_hand_checked_discordant_episodes() {
 }
 
 #[test]
+fn a_bad_paired_row_is_refused_before_any_table_file_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = dir.path();
+    write_segdiff_and_rand(r);
+    write_order_with(r, &[A, B], &["SegDiff", "RAND"], vec![]);
+    let e = segbench::cmd::table::run(r, false, false, &["SegDiff,INV".to_string()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("INV") && e.contains("SegDiff, RAND"), "{e}");
+    for f in ["table.md", "table.csv", "cells.csv", PAIRED_FILE] {
+        assert!(!r.join(f).exists(), "{f} was written before the check");
+    }
+    // The same call with known rows writes all four.
+    segbench::cmd::table::run(r, false, false, &["SegDiff,RAND".to_string()]).unwrap();
+    for f in ["table.md", "table.csv", "cells.csv", PAIRED_FILE] {
+        assert!(r.join(f).exists(), "{f} missing");
+    }
+}
+
+#[test]
 fn the_cli_pairs_two_eval_files_and_refuses_a_task_mismatch() {
     use crate::common::{segbench, text};
     let dir = tempfile::tempdir().unwrap();
