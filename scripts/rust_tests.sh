@@ -12,7 +12,10 @@
 #
 # Env: CARGO (default cargo); TEST_FEATURES (what the Makefile passes: the features of the
 # whole test build, default `--features segbench-tests/python`, or empty for a build without
-# the Python bridge).
+# the Python bridge); BESIDE_E2E (optional): a shell command run once the crates' binaries
+# are done, while the end-to-end binary still runs (CI: the regression gate and its self-test,
+# which otherwise waited for the robosuite test's last minutes with one core idle); its lines
+# are prefixed `[beside]`, and its failure fails the script like a test's.
 set -euo pipefail
 REPO="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$REPO"
@@ -27,7 +30,9 @@ case "${FEATURES[*]:-}" in
   *)
     echo "rust_tests: TEST_FEATURES='${FEATURES[*]}' is not one this script splits" \
       "(accepted: '--features segbench-tests/python' or empty); running all binaries in one process"
-    exec "$CARGO" test --release --workspace --exclude segbench-py "${FEATURES[@]}" --no-fail-fast -- "$@"
+    "$CARGO" test --release --workspace --exclude segbench-py "${FEATURES[@]}" --no-fail-fast -- "$@"
+    if [ -n "${BESIDE_E2E:-}" ]; then bash -c "$BESIDE_E2E"; fi
+    exit 0
     ;;
 esac
 
@@ -47,12 +52,18 @@ set +e
 "$CARGO" test --release --workspace --exclude segbench-py --exclude segbench-tests \
   ${REST_FEATURES[@]+"${REST_FEATURES[@]}"} --no-fail-fast -- "$@"
 rest=$?
+beside=0
+if [ -n "${BESIDE_E2E:-}" ]; then
+  echo "rust_tests: crates' tests done (exit $rest); running beside the end-to-end tests: $BESIDE_E2E"
+  (set -o pipefail; bash -c "$BESIDE_E2E" 2>&1 | sed -u 's/^/[beside] /')
+  beside=$?
+fi
 wait "$e2e_pid"
 e2e=$?
 set -e
 
-if [ "$rest" -ne 0 ] || [ "$e2e" -ne 0 ]; then
-  echo "rust_tests: FAILED: crates' tests exit $rest, end-to-end tests exit $e2e" >&2
+if [ "$rest" -ne 0 ] || [ "$e2e" -ne 0 ] || [ "$beside" -ne 0 ]; then
+  echo "rust_tests: FAILED: crates' tests exit $rest, end-to-end tests exit $e2e, beside-e2e command exit $beside" >&2
   exit 1
 fi
-echo "rust_tests: all passed (crates' tests and end-to-end tests)"
+echo "rust_tests: all passed (crates' tests and end-to-end tests${BESIDE_E2E:+, and the command beside them})"
