@@ -126,9 +126,10 @@ pub struct PolicyEntry {
     /// Checks inference overrides against the policy's inference settings without a
     /// checkpoint (sweep `--dry-run` / expansion, before any compute).
     pub check_overrides: CheckOverridesFn,
-    /// The observation fields a config needs (checked against the task's layout before any
-    /// compute by `train` and by sweeps).
-    pub required_fields: RequiredFieldsFn,
+    /// Checks a config against a task's observation layout before any compute (`train` and
+    /// sweeps): the fields it needs ([`RegistryConfig::required_fields`]) and the slices it
+    /// names ([`RegistryConfig::check_layout`]).
+    pub check_layout: CheckLayoutFn,
     /// Optional benchmark hooks (`segbench bench policies`): the variants to time and the
     /// PyTorch reference spec of a checkpoint. `None`: the policy is benchmarked with its
     /// stored inference settings (one `default` variant) and no PyTorch reference.
@@ -137,9 +138,8 @@ pub struct PolicyEntry {
 
 /// Checks `key=value` inference overrides on the default inference settings of a profile.
 pub type CheckOverridesFn = fn(&str, &[(String, String)]) -> Result<()>;
-/// The observation fields a resolved `(profile, toml, overrides, seed)` config needs.
-pub type RequiredFieldsFn =
-    fn(&str, Option<&str>, &[(String, String)], u64) -> Result<Vec<FieldNeed>>;
+/// Checks a resolved `(profile, toml, overrides, seed)` config against an observation layout.
+pub type CheckLayoutFn = fn(&str, Option<&str>, &[(String, String)], u64, &ObsLayout) -> Result<()>;
 
 /// An observation field a policy cannot work without: one of `names` (native and robosuite
 /// spellings), `len` values wide.
@@ -386,7 +386,7 @@ pub const fn entry<M: RegisteredModel>(about: &'static str) -> PolicyEntry {
         load: load_entry::<M>,
         resolve: resolve_json::<M::Config>,
         check_overrides: check_overrides_entry::<M>,
-        required_fields: required_fields_entry::<M::Config>,
+        check_layout: check_layout_entry::<M>,
         bench: None,
     }
 }
@@ -432,13 +432,16 @@ fn load_entry<M: RegisteredModel>(
     Ok(Box::new(model.into_runtime(inf)?))
 }
 
-fn required_fields_entry<C: RegistryConfig>(
+fn check_layout_entry<M: RegisteredModel>(
     profile: &str,
     config_toml: Option<&str>,
     sets: &[(String, String)],
     seed: u64,
-) -> Result<Vec<FieldNeed>> {
-    Ok(resolve_profile::<C>(profile, config_toml, sets, seed)?.required_fields())
+    layout: &ObsLayout,
+) -> Result<()> {
+    let cfg = resolve_profile::<M::Config>(profile, config_toml, sets, seed)?;
+    check_fields(M::NAME, &cfg.required_fields(), layout)?;
+    cfg.check_layout(layout)
 }
 
 fn check_overrides_entry<M: RegisteredModel>(
@@ -497,6 +500,11 @@ pub trait RegistryConfig: Serialize + DeserializeOwned + 'static {
     /// without it fails before training, not at evaluation).
     fn required_fields(&self) -> Vec<FieldNeed> {
         Vec::new()
+    }
+    /// Checks what the config names inside a task's observation layout (default: nothing;
+    /// the policies with a `normalizer` check its quaternion slices), before any compute.
+    fn check_layout(&self, _layout: &ObsLayout) -> Result<()> {
+        Ok(())
     }
     /// The named profile; an unknown name is an error naming it and the known ones.
     fn named_profile(name: &str) -> Result<Self> {

@@ -11,6 +11,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use segbench_core::ObsLayout;
+
 use crate::api::capped_batch;
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
@@ -157,6 +159,7 @@ impl CondModel {
         diffusion: &DiffusionConfig,
         train: &TrainConfig,
         norm: &NormConfig,
+        layout: &ObsLayout,
         batch_size: usize,
         steps: u64,
         device: &Device,
@@ -172,12 +175,8 @@ impl CondModel {
         let n_obs = samples.cond_dim;
         // cond rows are `n_obs_steps` frames of `obs_dim` values: fit per observation dim.
         let obs_dim = samples.cond_dim / samples.cond_tokens().max(1);
-        let obs_norm = fit_normalizer(&samples.cond, obs_dim, norm.obs_range_floor)?;
-        let act_norm = fit_normalizer(
-            &samples.target,
-            samples.point_dim(),
-            norm.action_range_floor,
-        )?;
+        let obs_norm = norm.fit_obs(&samples.cond, obs_dim, layout)?;
+        let act_norm = norm.fit_actions(&samples.target, samples.point_dim())?;
         let mut cond = samples.cond.clone();
         obs_norm.normalize_slice(&mut cond)?;
         let mut target = samples.target.clone();

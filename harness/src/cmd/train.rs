@@ -121,10 +121,14 @@ pub fn train(
     };
     // The policy's required observation fields, against the dataset's layout, before the
     // output directory exists or any step runs.
-    let needs = (entry.required_fields)(&job.profile, config_text.as_deref(), &job.sets, job.seed)
-        .map_err(|e| policy_err(&job.policy, e))?;
-    segbench_policies::api::check_fields(&job.policy, &needs, &ds.layout)
-        .map_err(|e| policy_err(&job.policy, e))?;
+    (entry.check_layout)(
+        &job.profile,
+        config_text.as_deref(),
+        &job.sets,
+        job.seed,
+        &ds.layout,
+    )
+    .map_err(|e| policy_err(&job.policy, e))?;
     // Everything is written into a staging directory and published over `--out` whole at
     // the end (crate::publish), so a kill leaves the previous checkpoint intact.
     let staging = Staging::create(&job.out)?;

@@ -14,7 +14,6 @@ use std::collections::BTreeMap;
 
 use segbench_core::ObsLayout;
 use segbench_envs::registry;
-use segbench_policies::api::check_fields;
 
 use super::graph::TrainNode;
 use super::status::describe_train;
@@ -54,8 +53,7 @@ pub fn check_trainings<'a>(
                 t.policy
             ),
         };
-        let needs = (entry.required_fields)(&t.profile, None, &t.sets, t.seed).map_err(invalid)?;
-        check_fields(&t.policy, &needs, &layout).map_err(invalid)?;
+        (entry.check_layout)(&t.profile, None, &t.sets, t.seed, &layout).map_err(invalid)?;
     }
     Ok(())
 }

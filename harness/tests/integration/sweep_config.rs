@@ -413,3 +413,48 @@ fn paper_numbers_resolve_against_the_sweeps_cells() {
     ));
     assert!(e.contains("86") && e.contains("[0, 1]"), "{e}");
 }
+
+#[test]
+fn a_quaternion_slice_is_checked_against_the_task_layout_at_dry_run() {
+    // `normalizer.quat_hemisphere` names slices of the observation: a bad one fails at
+    // `--dry-run` (before any collection or training), naming the slice and what is
+    // accepted; nothing is written. A good one plans, and leaves the other keys alone.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let file = dir.path().join("q.toml");
+    let run = |slices: &str| {
+        std::fs::write(
+            &file,
+            format!(
+                "name = \"q\"\ntasks = [\"reach_target\"]\ndemos = [3]\nseeds = [0]\n\
+                 [[variant]]\nlabel = \"DP\"\npolicy = \"dp\"\nprofile = \"quick\"\n\
+                 train_sets = {{ \"normalizer.quat_hemisphere\" = {slices} }}\n"
+            ),
+        )
+        .unwrap();
+        let o = crate::common::segbench(&[
+            "sweep",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--dry-run",
+        ]);
+        (o.status.success(), crate::common::text(&o))
+    };
+    for (bad, says) in [
+        (r#"["eef_quat[1]"]"#, "`eef_quat` has 4 values"),
+        (r#"["nope"]"#, "eef_quat"),
+        (r#"["eef_quat["]"#, "field[k]"),
+    ] {
+        let (ok, text) = run(bad);
+        let slice = &bad[2..bad.len() - 2];
+        assert!(
+            !ok && text.contains(slice) && text.contains(says),
+            "{bad}: {text}"
+        );
+        assert!(!out.exists(), "{bad}: nothing may be written");
+    }
+    let (ok, text) = run(r#"["eef_quat"]"#);
+    assert!(ok, "{text}");
+    assert!(!out.exists(), "a dry run writes nothing");
+}

@@ -212,6 +212,7 @@ impl ActConfig {
 
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
+        self.normalizer.check()?;
         checks::at_least_one(&[
             ("chunk_size", self.chunk_size as u64),
             ("batch_size", self.batch_size as u64),
@@ -225,6 +226,9 @@ impl ActConfig {
 }
 
 impl RegistryConfig for ActConfig {
+    fn check_layout(&self, layout: &segbench_core::ObsLayout) -> Result<()> {
+        self.normalizer.check_layout(layout)
+    }
     type Inference = ActInference;
     const PROFILES: &'static [Profile<Self>] = &[
         ("quick", Self::quick),

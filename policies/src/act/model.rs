@@ -149,7 +149,9 @@ pub fn train_act(
         obs_dim.ok_or_else(|| EngineError::invalid("demonstrations", 0, "at least one episode"))?;
     let n = obs_rows.len() / obs_dim;
     let tokens = ActTokens::from_layout(data.obs_layout, obs_dim, k)?;
-    let obs_norm = fit_normalizer(&obs_rows, obs_dim, cfg.normalizer.obs_range_floor)?;
+    let obs_norm = cfg
+        .normalizer
+        .fit_obs(&obs_rows, obs_dim, data.obs_layout)?;
     let act_norm = fit_normalizer(&target, ENC_DIM, cfg.normalizer.action_range_floor)?;
     obs_norm.normalize_slice(&mut obs_rows)?;
     act_norm.normalize_slice(&mut target)?;

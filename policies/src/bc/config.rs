@@ -102,6 +102,7 @@ impl BcConfig {
 
     /// Checks every field, naming the bad one.
     pub fn validate(&self) -> Result<()> {
+        self.normalizer.check()?;
         checks::at_least_one(&[
             ("n_obs_steps", self.n_obs_steps as u64),
             ("chunk_size", self.chunk_size as u64),
@@ -121,6 +122,9 @@ impl BcConfig {
 }
 
 impl RegistryConfig for BcConfig {
+    fn check_layout(&self, layout: &segbench_core::ObsLayout) -> Result<()> {
+        self.normalizer.check_layout(layout)
+    }
     type Inference = BcInference;
     const PROFILES: &'static [Profile<Self>] = &[("quick", Self::quick), ("paper", Self::paper)];
     fn seed_mut(&mut self) -> &mut u64 {

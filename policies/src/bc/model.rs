@@ -133,7 +133,7 @@ pub fn train_bc(
         .map_err(|e| EngineError::invalid("demonstrations", e, "episodes usable for BC"))?
         .ok_or_else(|| EngineError::invalid("demonstrations", 0, "at least one episode"))?;
     let frames: Vec<f32> = episodes.iter().flat_map(|e| e.obs.concat()).collect();
-    let obs_norm = fit_normalizer(&frames, obs_dim, cfg.normalizer.obs_range_floor)?;
+    let obs_norm = cfg.normalizer.fit_obs(&frames, obs_dim, data.obs_layout)?;
     let (mut cond, mut target) = (Vec::new(), Vec::new());
     for ep in episodes {
         for t in 0..ep.actions.len() {

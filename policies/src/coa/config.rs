@@ -252,6 +252,7 @@ impl CoaConfig {
 
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
+        self.normalizer.check()?;
         self.keypose
             .validate()
             .map_err(|e| EngineError::invalid("keypose", e, "valid keypose thresholds"))?;
@@ -274,6 +275,9 @@ impl CoaConfig {
 }
 
 impl RegistryConfig for CoaConfig {
+    fn check_layout(&self, layout: &segbench_core::ObsLayout) -> Result<()> {
+        self.normalizer.check_layout(layout)
+    }
     type Inference = CoaInference;
     const PROFILES: &'static [Profile<Self>] = &[
         ("quick", Self::quick),

@@ -293,7 +293,9 @@ pub fn train_coa(
         }
         data.actions.extend(encode_all(&ep.actions));
     }
-    let obs_norm = fit_normalizer(&data.obs, obs_dim, cfg.normalizer.obs_range_floor)?;
+    let obs_norm = cfg
+        .normalizer
+        .fit_obs(&data.obs, obs_dim, source.obs_layout)?;
     // One space for actions and proprio states: the stop rule and the shared embedding
     // compare them directly.
     let both: Vec<f32> = data.actions.iter().chain(&data.proprio).copied().collect();

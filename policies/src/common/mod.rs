@@ -16,6 +16,7 @@ pub mod hold;
 pub mod normalizer;
 pub mod optim;
 pub mod params;
+pub mod quat_sign;
 pub mod random;
 pub mod slots;
 pub mod train_loop;

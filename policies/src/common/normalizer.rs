@@ -12,7 +12,10 @@
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use segbench_core::ObsLayout;
+
 use crate::common::error::{EngineError, Result};
+use crate::common::quat_sign::{fit_quat_signs, parse_slice, resolve_slice, QuatSign};
 
 /// Ranges below this are treated as constant dimensions.
 pub const RANGE_EPS: f32 = 1e-4;
@@ -29,6 +32,10 @@ pub struct MinMaxNormalizer {
     pub scale: Vec<f32>,
     /// Offset of `y = x * scale + offset`.
     pub offset: Vec<f32>,
+    /// Quaternion slices mapped to one hemisphere before the affine map (observations only,
+    /// `normalizer.quat_hemisphere`; empty, and absent from the sidecar, by default).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub quat_signs: Vec<QuatSign>,
 }
 
 impl MinMaxNormalizer {
@@ -66,6 +73,7 @@ impl MinMaxNormalizer {
             input_max,
             scale,
             offset,
+            quat_signs: Vec::new(),
         })
     }
 
@@ -142,7 +150,7 @@ impl MinMaxNormalizer {
                 ));
             }
         }
-        Ok(())
+        self.quat_signs.iter().try_for_each(|q| q.validate(d))
     }
 
     /// Checks internal consistency and that the map covers exactly `dim` values per row:
@@ -170,17 +178,23 @@ impl MinMaxNormalizer {
         Ok(())
     }
 
-    /// Normalises rows of `dim` values in place.
+    /// Normalises rows of `dim` values in place (quaternion slices to their hemisphere first).
     pub fn normalize_slice(&self, x: &mut [f32]) -> Result<()> {
         self.check_len(x.len())?;
         let d = self.dim();
+        if !self.quat_signs.is_empty() {
+            for row in x.chunks_exact_mut(d) {
+                self.quat_signs.iter().for_each(|q| q.apply(row));
+            }
+        }
         for (i, v) in x.iter_mut().enumerate() {
             *v = *v * self.scale[i % d] + self.offset[i % d];
         }
         Ok(())
     }
 
-    /// Inverts [`normalize_slice`](Self::normalize_slice) in place.
+    /// Inverts [`normalize_slice`](Self::normalize_slice) in place (up to the quaternion
+    /// signs, which are not recorded).
     pub fn unnormalize_slice(&self, x: &mut [f32]) -> Result<()> {
         self.check_len(x.len())?;
         let d = self.dim();
@@ -191,6 +205,13 @@ impl MinMaxNormalizer {
     }
 
     fn params(&self, t: &Tensor) -> Result<(Tensor, Tensor)> {
+        if !self.quat_signs.is_empty() {
+            return Err(EngineError::invalid(
+                "tensor (un)normalisation",
+                "a normalizer with quaternion sign slices",
+                "normalize_slice on host rows (the sign map is per row)",
+            ));
+        }
         let last = t.dims().last().copied();
         if last != Some(self.dim()) {
             return Err(EngineError::shape(
@@ -227,7 +248,7 @@ impl MinMaxNormalizer {
 /// of hundreds, and for actions the network's small errors on such a dimension are passed
 /// through unscaled by diffusion_policy's "constant dimension" rule. A floor on the range
 /// (the range is widened symmetrically around its midpoint) bounds both effects.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NormConfig {
     /// Minimum range of an observation dimension (its own units). Default 0.1.
@@ -235,6 +256,13 @@ pub struct NormConfig {
     /// Minimum range of an encoded action dimension (metres / rot6d units / gripper).
     /// Default 0.02.
     pub action_range_floor: f32,
+    /// Observation quaternions mapped to one fitted hemisphere before normalising
+    /// (`common::quat_sign`): entries `field` or `field[k]`, e.g. `["object[3]"]` for
+    /// robosuite's object-to-hand quaternion on Can / Square. Empty by default (a deviation
+    /// from the paper, off in every profile; absent from the serialised config when empty, so
+    /// content keys of runs without it are unchanged).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub quat_hemisphere: Vec<String>,
 }
 
 impl Default for NormConfig {
@@ -242,6 +270,7 @@ impl Default for NormConfig {
         NormConfig {
             obs_range_floor: 0.1,
             action_range_floor: 0.02,
+            quat_hemisphere: Vec::new(),
         }
     }
 }
@@ -253,7 +282,57 @@ impl NormConfig {
         NormConfig {
             obs_range_floor: 0.0,
             action_range_floor: 0.0,
+            quat_hemisphere: Vec::new(),
         }
+    }
+
+    /// Checks what can be checked without a layout: the floors and each slice's syntax.
+    pub fn check(&self) -> Result<()> {
+        for (name, v) in [
+            ("normalizer.obs_range_floor", self.obs_range_floor),
+            ("normalizer.action_range_floor", self.action_range_floor),
+        ] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(EngineError::invalid(name, v, "a finite number >= 0"));
+            }
+        }
+        self.quat_hemisphere
+            .iter()
+            .try_for_each(|spec| parse_slice(spec).map(|_| ()))
+    }
+
+    /// Checks each quaternion slice against a task's layout (before any compute).
+    pub fn check_layout(&self, layout: &ObsLayout) -> Result<()> {
+        self.quat_hemisphere
+            .iter()
+            .try_for_each(|spec| resolve_slice(spec, layout).map(|_| ()))
+    }
+
+    /// Fits the observation normalizer on `frames` (rows of `dim` values laid out as
+    /// `layout`): the quaternion slices' hemispheres first, then the floored min-max map of
+    /// the sign-mapped frames.
+    pub fn fit_obs(
+        &self,
+        frames: &[f32],
+        dim: usize,
+        layout: &ObsLayout,
+    ) -> Result<MinMaxNormalizer> {
+        if self.quat_hemisphere.is_empty() {
+            return fit_normalizer(frames, dim, self.obs_range_floor);
+        }
+        let signs = fit_quat_signs(&self.quat_hemisphere, layout, frames, dim)?;
+        let mut mapped = frames.to_vec();
+        for row in mapped.chunks_exact_mut(dim) {
+            signs.iter().for_each(|q| q.apply(row));
+        }
+        let mut norm = fit_normalizer(&mapped, dim, self.obs_range_floor)?;
+        norm.quat_signs = signs;
+        Ok(norm)
+    }
+
+    /// Fits the action normalizer (no quaternion mapping: actions are decoded, not read).
+    pub fn fit_actions(&self, rows: &[f32], dim: usize) -> Result<MinMaxNormalizer> {
+        fit_normalizer(rows, dim, self.action_range_floor)
     }
 }
 
@@ -330,7 +409,82 @@ mod tests {
             offset: vec![0.0],
             input_min: vec![0.0],
             input_max: vec![0.0],
+            quat_signs: Vec::new(),
         };
         assert!(bad.validate().is_err());
+    }
+
+    /// Frames of `[x, q0, q1, q2, q3]`: a half-turn quaternion negated on every third frame.
+    fn flipping_frames() -> Vec<f32> {
+        (0..40)
+            .flat_map(|i| {
+                let phi = 0.02 * i as f32;
+                let s = if i % 3 == 0 { -1.0 } else { 1.0 };
+                [i as f32, s * phi.cos(), s * phi.sin(), s * 0.01, 0.0]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_quaternion_hemisphere_applies_before_the_affine_map_and_is_off_by_default() {
+        let layout = ObsLayout::from_sizes(&[("x", 1), ("q", 4)]);
+        let frames = flipping_frames();
+        let plain = NormConfig::default();
+        let off = plain.fit_obs(&frames, 5, &layout).unwrap();
+        assert_eq!(off, fit_normalizer(&frames, 5, 0.1).unwrap());
+        // Off: absent from the serialised config and sidecar, so existing keys stay.
+        assert!(!serde_json::to_string(&plain).unwrap().contains("quat"));
+        assert!(!serde_json::to_string(&off).unwrap().contains("quat"));
+
+        let on = NormConfig {
+            quat_hemisphere: vec!["q".into()],
+            ..NormConfig::default()
+        };
+        on.check().unwrap();
+        let n = on.fit_obs(&frames, 5, &layout).unwrap();
+        assert_eq!(n.quat_signs.len(), 1);
+        // The fitted range is that of the sign-mapped data: q0 stays positive (cos of <= 0.78).
+        assert!(n.input_min[1] > 0.5, "{:?}", n.input_min);
+        let mut x = frames.clone();
+        n.normalize_slice(&mut x).unwrap();
+        let mut y = frames.clone();
+        for row in y.chunks_exact_mut(5) {
+            if row[1] < 0.0 {
+                row[1..5].iter_mut().for_each(|v| *v = -*v);
+            }
+        }
+        fit_normalizer(&y, 5, 0.1)
+            .unwrap()
+            .normalize_slice(&mut y)
+            .unwrap();
+        assert_eq!(x, y);
+        let back: MinMaxNormalizer =
+            serde_json::from_str(&serde_json::to_string(&n).unwrap()).unwrap();
+        assert_eq!(back, n);
+        back.validate_dim("obs", 5).unwrap();
+        let t = Tensor::zeros((2, 5), candle_core::DType::F32, &Device::Cpu).unwrap();
+        assert!(n
+            .normalize(&t)
+            .unwrap_err()
+            .to_string()
+            .contains("host rows"));
+
+        for bad in ["q[", "", "q[1]x", "a b"] {
+            let cfg = NormConfig {
+                quat_hemisphere: vec![bad.into()],
+                ..NormConfig::default()
+            };
+            let e = cfg.check().unwrap_err().to_string();
+            assert!(e.contains("field[k]"), "{bad}: {e}");
+        }
+        let unknown = NormConfig {
+            quat_hemisphere: vec!["nope".into()],
+            ..NormConfig::default()
+        };
+        let e = unknown
+            .fit_obs(&frames, 5, &layout)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nope") && e.contains("q"), "{e}");
     }
 }

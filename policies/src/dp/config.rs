@@ -278,6 +278,7 @@ impl DpConfig {
 
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
+        self.normalizer.check()?;
         if let Some(awe) = &self.awe {
             awe.validate()?;
         }
@@ -312,6 +313,9 @@ impl DpConfig {
 }
 
 impl RegistryConfig for DpConfig {
+    fn check_layout(&self, layout: &segbench_core::ObsLayout) -> Result<()> {
+        self.normalizer.check_layout(layout)
+    }
     type Inference = DpInference;
     const PROFILES: &'static [Profile<Self>] = &[
         ("quick", Self::quick),

@@ -79,6 +79,7 @@ pub fn train_dp(
         &cfg.diffusion,
         &cfg.train,
         &cfg.normalizer,
+        data.obs_layout,
         cfg.batch_size,
         steps,
         device,

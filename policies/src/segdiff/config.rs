@@ -419,6 +419,7 @@ impl SegDiffConfig {
 
     /// Checks every field, naming the bad value.
     pub fn validate(&self) -> Result<()> {
+        self.normalizer.check()?;
         checks::at_least_one(&[
             ("n_obs_steps", self.n_obs_steps as u64),
             ("batch_size", self.batch_size as u64),
@@ -443,6 +444,9 @@ impl SegDiffConfig {
 }
 
 impl RegistryConfig for SegDiffConfig {
+    fn check_layout(&self, layout: &segbench_core::ObsLayout) -> Result<()> {
+        self.normalizer.check_layout(layout)
+    }
     type Inference = SegDiffInference;
     const PROFILES: &'static [Profile<Self>] = &[
         ("quick", Self::quick),

@@ -125,6 +125,7 @@ pub fn train_segdiff(
         &cfg.diffusion,
         &cfg.train,
         &cfg.normalizer,
+        data.obs_layout,
         cfg.batch_size,
         cfg.train_steps,
         device,
