@@ -328,14 +328,12 @@ pub fn run_sweep(
                 .get(c.key.as_str())
                 .copied()
                 .unwrap_or(false);
+            let to_collect =
+                pending && !done_collects.contains(&c.key) && !failed_collects.contains_key(&c.key);
             // Another worker process (or shard) may have published the dataset since this
             // one planned: `sweep --jobs 2` collected Lift's 100 demos twice (session 20)
             // when the second worker's training reached it. Look again before collecting.
-            if pending
-                && !done_collects.contains(&c.key)
-                && !failed_collects.contains_key(&c.key)
-                && collect_status(out, c) == Status::Done
-            {
+            if to_collect && collect_status(out, c) == Status::Done {
                 pending_units[COLLECT] -= c.n_demos as f64;
                 summary.collect.skipped += 1;
                 done_collects.insert(c.key.clone());
@@ -345,8 +343,7 @@ pub fn run_sweep(
                     describe_collect(c)
                 ));
                 overall.inc(1);
-            }
-            if pending && !done_collects.contains(&c.key) && !failed_collects.contains_key(&c.key) {
+            } else if to_collect {
                 let t0 = Instant::now();
                 let desc = describe_collect(c);
                 overall.set_message(format!("{label}: {desc}"));
