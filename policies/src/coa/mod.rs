@@ -9,6 +9,7 @@
 //! plus a JSON sidecar with `policy = "coa"`. Facts from the authors' code are collected
 //! in `shared/research/baselines.md` section 2.
 
+pub(crate) mod batch;
 pub mod bench;
 pub mod config;
 pub mod ensemble;

@@ -16,10 +16,11 @@ use serde::{Deserialize, Serialize};
 use segbench_core::ObsLayout;
 
 use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
+use crate::coa::batch::{chain_loss, ChainBatch, ChainData, LENGTH_GROUPS};
 use crate::coa::config::{CoaConfig, CoaInference};
 use crate::coa::net::{CoaNet, CoaTokens};
 use crate::coa::policy::CoaPolicy;
-use crate::coa::samples::{build_segments, chain_target, draw, mtp_targets, ProprioMap, Segment};
+use crate::coa::samples::{build_segments, draw, ProprioMap};
 use crate::codec::{encode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
 use crate::common::normalizer::MinMaxNormalizer;
@@ -248,16 +249,6 @@ impl CoaModel {
     }
 }
 
-/// Normalised training data: per-frame observations, encoded actions and proprio states of
-/// every demo (demo `e`'s frames start at `offsets[e]`), and the segments.
-struct ChainData {
-    obs: Vec<f32>,
-    actions: Vec<f32>,
-    proprio: Vec<f32>,
-    offsets: Vec<usize>,
-    segments: Vec<Segment>,
-}
-
 /// Trains CoA on `episodes`.
 pub fn train_coa(
     source: &TrainData,
@@ -335,44 +326,13 @@ pub fn train_coa(
     let n = chain_len;
     let mut window = LossWindow::<3>::new(cfg.train_steps);
     for step in 0..cfg.train_steps {
-        let (mut ob, mut pb, mut sb, mut tb, mut mb) = (
-            Vec::with_capacity(bs * obs_dim),
-            Vec::with_capacity(bs * ENC_DIM),
-            Vec::with_capacity(bs * n * ENC_DIM),
-            Vec::with_capacity(bs * n * heads * ENC_DIM),
-            Vec::with_capacity(bs * n * heads),
-        );
-        for _ in 0..bs {
-            let (s, idx) = draw(&mut data_rng, &data.segments);
-            let seg = data.segments[s];
-            let off = data.offsets[seg.episode];
-            let frame = off + seg.start + idx;
-            ob.extend_from_slice(&data.obs[frame * obs_dim..(frame + 1) * obs_dim]);
-            pb.extend_from_slice(&data.proprio[frame * ENC_DIM..(frame + 1) * ENC_DIM]);
-            let enc = &data.actions[off * ENC_DIM..];
-            let (seq, mask) = chain_target(enc, &seg, idx, n);
-            let (t, m) = mtp_targets(&seq, &mask, heads);
-            sb.extend(seq);
-            tb.extend(t);
-            mb.extend(m);
-        }
-        let obs_t = Tensor::from_vec(ob, (bs, obs_dim), device)?;
-        let prop_t = Tensor::from_vec(pb, (bs, ENC_DIM), device)?;
-        let seq_t = Tensor::from_vec(sb, (bs, n, ENC_DIM), device)?;
-        let tgt_t = Tensor::from_vec(tb, (bs, n, heads, ENC_DIM), device)?;
-        let mask_t = Tensor::from_vec(mb, (bs, n, heads, 1), device)?;
-        let mut ctx = Ctx::Train(&mut rng);
-        let memory = model.net.encode(&obs_t, &prop_t, &mut ctx)?;
-        let x = model.net.teacher_forced(&memory, &seq_t, &mut ctx)?;
-        let a_hat = model.net.to_action(&x)?;
-        let valid = mask_t.sum_all()?.to_scalar::<f32>()?.max(1.0);
-        let d = cfg.net.hidden_dim;
-        let l_act = ((a_hat - &tgt_t)?.abs()?.broadcast_mul(&mask_t)?.sum_all()?
-            / f64::from(valid * ENC_DIM as f32))?;
-        let e_tgt = model.net.embed(&tgt_t)?;
-        let l_lat =
-            ((x - e_tgt)?.abs()?.broadcast_mul(&mask_t)?.sum_all()? / f64::from(valid * d as f32))?;
-        let loss = (&l_act + (&l_lat * cfg.latent_weight)?)?;
+        // Chains are padded per length group, not to `chain_len` (`batch.rs` says why).
+        let draws: Vec<(usize, usize)> = (0..bs)
+            .map(|_| draw(&mut data_rng, &data.segments))
+            .collect();
+        let shape = (obs_dim, n, heads, LENGTH_GROUPS);
+        let batch = ChainBatch::build(&data, &draws, shape, device)?;
+        let [loss, l_act, l_lat] = chain_loss(&model.net, &batch, cfg, &mut Ctx::Train(&mut rng))?;
         let terms = [&loss, &l_act, &l_lat];
         let name = "CoA training loss";
         if let Some([loss, a, z]) = window.step(name, step, &mut optim, terms, progress)? {

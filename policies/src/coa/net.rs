@@ -201,15 +201,16 @@ impl CoaNet {
         self.out_norm.forward(&stacked, ctx)
     }
 
-    /// Teacher forcing over a whole chain: inputs `[SOS, E(seq_0), ..., E(seq_{n-2})]` for the
-    /// normalised chain `seq` `(B, n, 10)`; latents of every head `(B, n, H, d)`.
+    /// Teacher forcing over a chain: inputs `[SOS, E(seq_0), ..., E(seq_{m-2})]` for the
+    /// normalised chain `seq` `(B, m, 10)`, `m <= chain_len` (training pads a batch only to
+    /// its longest chain); latents of every head `(B, m, H, d)`.
     pub fn teacher_forced(&self, memory: &Tensor, seq: &Tensor, ctx: &mut Ctx) -> Result<Tensor> {
         let (b, n, a) = seq.dims3()?;
-        if n != self.tokens.chain_len || a != ENC_DIM {
+        if n == 0 || n > self.tokens.chain_len || a != ENC_DIM {
             return Err(EngineError::shape(
                 "CoA chain",
-                [b, self.tokens.chain_len, ENC_DIM],
-                seq.dims(),
+                format!("[{b}, 1..={}, {ENC_DIM}]", self.tokens.chain_len),
+                format!("{:?}", seq.dims()),
             ));
         }
         let inputs = self.chain_inputs(seq)?;

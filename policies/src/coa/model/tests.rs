@@ -4,7 +4,8 @@
 
 use super::*;
 use crate::api::{entry, TrainRequest};
-use crate::coa::samples::ProprioMap;
+use crate::coa::batch::{chain_loss, ChainBatch, ChainGroup};
+use crate::coa::samples::{chain_target, ProprioMap, Segment};
 use crate::samples::TrainEpisode;
 use segbench_core::{Action, ObsHistory, Observation, Policy};
 
@@ -253,4 +254,75 @@ fn the_policy_reports_chain_stop_and_guard_telemetry() {
         }
     }
     assert_eq!(p.chain_cap(), 18);
+}
+
+#[test]
+fn length_grouped_padding_gives_the_loss_of_padding_to_chain_len() {
+    // Training pads each length group of a batch only to its longest chain; with the causal
+    // decoder and zero-weight padding the loss must equal the one of a single group padded
+    // to the network's chain_len.
+    let eps: Vec<_> = (0..3).map(episode).collect();
+    let c = cfg(1, 0);
+    let model = train(&eps, &c);
+    let n = model.meta.tokens.chain_len;
+    let heads = c.net.mtp_heads;
+    let lens = [2usize, 3, 5];
+    assert!(
+        lens[2] < n,
+        "the test needs chains shorter than chain_len {n}"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let dev = Device::Cpu;
+    let obs = crate::common::random::randn(&mut rng, &[3, 11], &dev).unwrap();
+    let proprio = crate::common::random::randn(&mut rng, &[3, ENC_DIM], &dev).unwrap();
+    let vals = crate::common::random::randn(&mut rng, &[3 * n * ENC_DIM], &dev)
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    // Row r's chain padded to `width`.
+    let row = |r: usize, width: usize| {
+        let mut seq = vec![0.0; width * ENC_DIM];
+        let mut mask = vec![0.0; width];
+        for i in 0..lens[r].min(width) {
+            let src = (r * n + i) * ENC_DIM;
+            seq[i * ENC_DIM..(i + 1) * ENC_DIM].copy_from_slice(&vals[src..src + ENC_DIM]);
+            mask[i] = 1.0;
+        }
+        (seq, mask)
+    };
+    let loss = |groups: &[(std::ops::Range<usize>, usize)]| {
+        let groups = groups
+            .iter()
+            .map(|(rows, width)| {
+                let chains: Vec<_> = rows.clone().map(|r| row(r, *width)).collect();
+                ChainGroup::from_rows(&chains, heads, &dev).unwrap()
+            })
+            .collect();
+        let batch = ChainBatch {
+            obs: obs.clone(),
+            proprio: proprio.clone(),
+            groups,
+        };
+        chain_loss(&model.net, &batch, &c, &mut Ctx::Eval)
+            .map(|ts| ts.map(|t| t.to_scalar::<f32>().unwrap()))
+    };
+    let full = loss(&[(0..3, n)]).unwrap();
+    for cut in [
+        vec![(0..3, 5)],
+        vec![(0..2, 3), (2..3, 5)],
+        vec![(0..1, 2), (1..3, 5)],
+    ] {
+        let cut = loss(&cut).unwrap();
+        for (f, k) in full.iter().zip(&cut) {
+            assert!(
+                (f - k).abs() <= 1e-6 * f.abs().max(1.0),
+                "{full:?} vs {cut:?}"
+            );
+        }
+    }
+    // Cutting a real action off changes the loss; a chain longer than the network's is
+    // refused.
+    let short = loss(&[(0..2, 3), (2..3, 4)]).unwrap();
+    assert!((short[0] - full[0]).abs() > 1e-6, "{short:?} vs {full:?}");
+    assert!(loss(&[(0..3, n + 1)]).is_err());
 }
