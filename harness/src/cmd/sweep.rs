@@ -12,7 +12,7 @@ use crate::sweep::run::{run_sweep, RunOptions};
 use crate::sweep::shard::Shard;
 use crate::sweep::shard_state::{self, recorded_counts, shard_rows, ShardState};
 use crate::sweep::slurm::{submissions, submit, SlurmOptions};
-use crate::sweep::status::{plan_status, Status};
+use crate::sweep::status::{eval_status, plan_status, train_status, Status};
 use crate::sweep::workers::{parse_worker, partition, run_children};
 
 /// `segbench sweep` arguments.
@@ -60,6 +60,10 @@ pub struct SweepArgs {
     /// Internal: run worker i of n of a `--jobs n` run (set by the parent process).
     #[arg(long, hide = true, conflicts_with_all = ["slurm", "dry_run"])]
     pub worker: Option<String>,
+    /// Internal: worker i's training keys, comma-separated (set by the parent, which splits
+    /// only the unfinished trainings, so a resumed run stays balanced).
+    #[arg(long, hide = true, requires = "worker")]
+    pub worker_keys: Option<String>,
 }
 
 /// `segbench sweep ...`.
@@ -223,6 +227,12 @@ fn run_local(args: &SweepArgs, config: &Path, threads: usize) -> Result<(), Harn
         progress: true,
         replace_stale,
         worker,
+        worker_keys: args.worker_keys.as_deref().map(|k| {
+            k.split(',')
+                .filter(|k| !k.is_empty())
+                .map(String::from)
+                .collect()
+        }),
     };
     if args.jobs > 1 && !dry_run && worker.is_none() {
         return run_workers(args, config, &graph, &text, &opts, threads);
@@ -294,8 +304,20 @@ fn run_workers(
         },
     )?;
     let exe = std::env::current_exe().map_err(crate::error::io_err(Path::new("segbench")))?;
+    // Only unfinished trainings (the model or one of its evaluations missing) are split, so
+    // a resumed run gives every worker a share of what is left; each child gets its keys
+    // from here rather than splitting again from statuses it would read a moment later.
     let jobs = opts.shard.select(graph);
-    let keys: Vec<&str> = jobs.trains.iter().map(|t| t.key.as_str()).collect();
+    let mut keys: Vec<&str> = Vec::new();
+    for t in &jobs.trains {
+        let mut done = train_status(&opts.out, t)? == Status::Done;
+        for e in jobs.evals.iter().filter(|e| e.train_key == t.key) {
+            done = done && eval_status(&opts.out, e)? == Status::Done;
+        }
+        if !done {
+            keys.push(&t.key);
+        }
+    }
     let parts = partition(graph, &keys, args.jobs);
     let n = parts.len();
     std::fs::create_dir_all(&opts.out).map_err(crate::error::io_err(&opts.out))?;
@@ -312,7 +334,9 @@ fn run_workers(
             .arg("--shard")
             .arg(opts.shard.to_string())
             .arg("--worker")
-            .arg(format!("{i}/{n}"));
+            .arg(format!("{i}/{n}"))
+            .arg("--worker-keys")
+            .arg(parts[i].join(","));
         if opts.replace_stale {
             cmd.arg("--replace-stale");
         }

@@ -48,6 +48,9 @@ pub struct RunOptions {
     /// child, [`super::workers::partition`]); the parent records the shard's state, so a
     /// worker writes no shard record.
     pub worker: Option<(usize, usize)>,
+    /// The training keys of `worker`, as the parent split them (only unfinished trainings);
+    /// `None`: the worker computes the split of all the shard's trainings itself.
+    pub worker_keys: Option<Vec<String>>,
 }
 
 impl RunOptions {
@@ -60,6 +63,7 @@ impl RunOptions {
             progress: true,
             replace_stale: false,
             worker: None,
+            worker_keys: None,
         }
     }
 }
@@ -133,12 +137,27 @@ pub fn run_sweep(
     let mut jobs = opts.shard.select(graph);
     if let Some((i, n)) = opts.worker {
         let keys: Vec<&str> = jobs.trains.iter().map(|t| t.key.as_str()).collect();
-        let mine: HashSet<String> = partition(graph, &keys, n)
-            .into_iter()
-            .nth(i)
-            .unwrap_or_default()
-            .into_iter()
-            .collect();
+        let mine: HashSet<String> = match &opts.worker_keys {
+            Some(given) => {
+                if let Some(bad) = given.iter().find(|k| !keys.contains(&k.as_str())) {
+                    return Err(HarnessError::Invalid {
+                        what: "--worker-keys".into(),
+                        value: bad.clone(),
+                        accepted: format!(
+                            "training keys of shard {} of this sweep (set by `sweep --jobs`)",
+                            opts.shard
+                        ),
+                    });
+                }
+                given.iter().cloned().collect()
+            }
+            None => partition(graph, &keys, n)
+                .into_iter()
+                .nth(i)
+                .unwrap_or_default()
+                .into_iter()
+                .collect(),
+        };
         jobs.trains.retain(|t| mine.contains(&t.key));
         jobs.evals.retain(|e| mine.contains(&e.train_key));
         let needed: HashSet<&str> = jobs.trains.iter().map(|t| t.collect_key.as_str()).collect();

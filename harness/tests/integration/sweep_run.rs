@@ -13,6 +13,7 @@ use segbench::sweep::config::parse;
 use segbench::sweep::graph::expand;
 use segbench::sweep::run::{run_sweep, RunOptions};
 use segbench::sweep::shard::Shard;
+use segbench::sweep::workers::partition;
 
 use crate::common::{files_named, toy_sweep};
 
@@ -342,4 +343,53 @@ fn existing_datasets_replace_collection_and_are_keyed_by_content() {
         e.contains("datasets.lift_cube") && e.contains("reach_target-v0"),
         "{e}"
     );
+}
+
+#[test]
+fn a_resumed_jobs_2_run_splits_only_the_unfinished_trainings() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = sweep_text("resume", "[0, 1]", 20);
+    let cfg = dir.path().join("resume.toml");
+    std::fs::write(&cfg, &text).unwrap();
+    let graph = expand(&parse(&text, "resume.toml").unwrap()).unwrap();
+    assert_eq!(graph.trains.len(), 4);
+    let out = dir.path().join("out");
+    let s = run_sweep(&graph, &text, &opts(&out)).unwrap();
+    assert!(s.failed.is_empty(), "{:?}", s.failed);
+    // Undo worker 1's half of the full split: a worker splitting all four trainings again
+    // would find its own two finished and leave worker 1 both pending ones.
+    let keys: Vec<&str> = graph.trains.iter().map(|t| t.key.as_str()).collect();
+    let parts = partition(&graph, &keys, 2);
+    assert_eq!(parts[1].len(), 2, "{parts:?}");
+    for k in &parts[1] {
+        let t = graph.train(k).unwrap();
+        std::fs::remove_dir_all(out.join(t.rel_dir())).unwrap();
+        for e in graph.evals.iter().filter(|e| &e.train_key == k) {
+            let _ = std::fs::remove_dir_all(out.join(e.rel_dir()));
+        }
+    }
+    let run = Command::new(env!("CARGO_BIN_EXE_segbench"))
+        .args([
+            "sweep",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .args(["--jobs", "2"])
+        .output()
+        .unwrap();
+    let log = format!(
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(run.status.success(), "{log}");
+    for w in 0..2 {
+        let prefix = format!("[worker {w}]");
+        let trained = log
+            .lines()
+            .filter(|l| l.starts_with(&prefix) && l.contains(" train "))
+            .count();
+        assert_eq!(trained, 1, "worker {w} should train one model:\n{log}");
+    }
 }
