@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use crate::error::HarnessError;
 use crate::limits::MAX_JOBS;
 use crate::sweep::graph::{load_sweep, JobGraph};
+use crate::sweep::narrow::Narrowing;
 use crate::sweep::run::{run_sweep, RunOptions};
 use crate::sweep::shard::Shard;
 use crate::sweep::shard_state::{self, recorded_counts, shard_rows, ShardState};
@@ -57,6 +58,35 @@ pub struct SweepArgs {
     /// whole training jobs with their evaluations; results are byte-identical to `--jobs 1`.
     #[arg(long, default_value_t = 1, value_name = "N", conflicts_with = "slurm")]
     pub jobs: usize,
+    /// Run only these tasks of the sweep file (comma-separated, bare or versioned ids);
+    /// every value must be one the file has. Keys and results are the full sweep's.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "TASKS",
+        conflicts_with = "status"
+    )]
+    pub tasks: Vec<String>,
+    /// Run only these demo counts of the sweep file (comma-separated).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "N",
+        conflicts_with = "status"
+    )]
+    pub demos: Vec<usize>,
+    /// Run only these training seeds of the sweep file (comma-separated).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "SEEDS",
+        conflicts_with = "status"
+    )]
+    pub seeds: Vec<u64>,
+    /// Run only this variant (row label; repeatable, one label per flag since labels may
+    /// hold commas).
+    #[arg(long = "variant", value_name = "LABEL", conflicts_with = "status")]
+    pub variants: Vec<String>,
     /// Internal: run worker i of n of a `--jobs n` run (set by the parent process).
     #[arg(long, hide = true, conflicts_with_all = ["slurm", "dry_run"])]
     pub worker: Option<String>,
@@ -64,6 +94,20 @@ pub struct SweepArgs {
     /// only the unfinished trainings, so a resumed run stays balanced).
     #[arg(long, hide = true, requires = "worker")]
     pub worker_keys: Option<String>,
+}
+
+impl SweepArgs {
+    /// The narrowing of `--tasks` / `--demos` / `--seeds` / `--variant`.
+    fn narrowing(&self) -> Result<Narrowing, HarnessError> {
+        Narrowing::from_flags(&self.tasks, &self.demos, &self.seeds, &self.variants)
+    }
+}
+
+/// Loads a sweep file and applies the command line's narrowing.
+fn load_narrowed(args: &SweepArgs, config: &Path) -> Result<(JobGraph, String), HarnessError> {
+    let narrowing = args.narrowing()?;
+    let (graph, text) = load_sweep(config)?;
+    Ok((narrowing.apply(&graph)?, text))
 }
 
 /// `segbench sweep ...`.
@@ -86,7 +130,7 @@ pub fn run(args: &SweepArgs, threads: usize) -> Result<(), HarnessError> {
 }
 
 fn slurm(args: &SweepArgs, config: &Path, n: u64, threads: usize) -> Result<(), HarnessError> {
-    let (graph, _) = load_sweep(config)?;
+    let (graph, _) = load_narrowed(args, config)?;
     let out = args
         .out
         .clone()
@@ -103,6 +147,7 @@ fn slurm(args: &SweepArgs, config: &Path, n: u64, threads: usize) -> Result<(), 
         sbatch_args: args.sbatch_args.clone(),
         threads,
         exe: std::env::current_exe().map_err(crate::error::io_err(Path::new("segbench")))?,
+        narrowing: args.narrowing()?,
     };
     let o = submit(&opts)?;
     for n in &o.notes {
@@ -211,7 +256,7 @@ fn run_local(args: &SweepArgs, config: &Path, threads: usize) -> Result<(), Harn
         .as_deref()
         .map(|w| parse_worker(w, "sweep"))
         .transpose()?;
-    let (graph, text) = load_sweep(config)?;
+    let (graph, text) = load_narrowed(args, config)?;
     let out = args
         .out
         .clone()
@@ -251,6 +296,12 @@ fn run_local(args: &SweepArgs, config: &Path, threads: usize) -> Result<(), Harn
         );
         if !graph.description.is_empty() {
             println!("{}", graph.description.trim());
+        }
+        if let Some(n) = &graph.narrowed {
+            println!(
+                "narrowed to {} (keys and directories are the full sweep's)",
+                n.describe()
+            );
         }
         println!("shard {shard}, output {}:", opts.out.display());
         for l in &lines {
@@ -336,7 +387,8 @@ fn run_workers(
             .arg("--worker")
             .arg(format!("{i}/{n}"))
             .arg("--worker-keys")
-            .arg(parts[i].join(","));
+            .arg(parts[i].join(","))
+            .args(graph.narrowed.iter().flat_map(|n| n.to_args()));
         if opts.replace_stale {
             cmd.arg("--replace-stale");
         }

@@ -120,6 +120,10 @@ pub struct JobGraph {
     /// The paper's numbers for some cells (`SweepConfig::paper`), for the table.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub paper: Vec<PaperCell>,
+    /// The command line's narrowing (`--seeds` ...), when the job lists hold only some of
+    /// the file's cells ([`super::narrow`]); tasks, variants and paper stay the file's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub narrowed: Option<super::narrow::Narrowing>,
 }
 
 fn default_gate() -> f64 {
@@ -376,6 +380,7 @@ pub fn expand(cfg: &SweepConfig) -> Result<JobGraph, HarnessError> {
         evals,
         replay_min_success: cfg.replay_min_success,
         paper,
+        narrowed: None,
     })
 }
 

@@ -9,7 +9,8 @@
 //! may start in another directory) and must be on a file system every node sees; OUT under
 //! /tmp is accepted with a warning (right for a one-node cluster only). The tasks run the
 //! sweep file copied to `OUT/slurm/sweep.toml` at submission, so editing the original later
-//! cannot change a running sweep. A resubmission of the same command submits only the shards
+//! cannot change a running sweep; a narrowed submission (`--seeds 1` ...) passes the same
+//! flags to every task. A resubmission of the same command submits only the shards
 //! that are not done (nor still running): finished jobs inside a shard are skipped anyway,
 //! so a failed or killed task is resumed by running the command again. Each submission is
 //! appended to `OUT/slurm/submissions.json`.
@@ -20,6 +21,7 @@ use std::process::Command;
 use serde::{Deserialize, Serialize};
 
 use super::graph::load_sweep;
+use super::narrow::Narrowing;
 use super::shard::Shard;
 use super::shard_state::{shard_row, ShardState};
 use crate::atomic::{write_atomic, write_json_atomic};
@@ -48,6 +50,8 @@ pub struct SlurmOptions {
     pub threads: usize,
     /// The segbench executable the tasks run.
     pub exe: PathBuf,
+    /// The command line's narrowing (`--seeds` ...), applied here and passed to every task.
+    pub narrowing: Narrowing,
 }
 
 /// One submission, as recorded in `submissions.json`.
@@ -156,9 +160,34 @@ pub fn array_spec(tasks: &[u64]) -> String {
     parts.join(",")
 }
 
+/// The shell command of one array task: the sweep copy's shard `$SLURM_ARRAY_TASK_ID` of
+/// `shards`, with the submission's narrowing flags, every argument quoted.
+pub fn task_command(
+    exe: &Path,
+    sweep_copy: &Path,
+    out: &Path,
+    shards: u64,
+    threads: usize,
+    narrowing: &Narrowing,
+) -> String {
+    let q = |p: &Path| shell_quote(&p.display().to_string());
+    let narrow: String = narrowing
+        .to_args()
+        .iter()
+        .map(|a| format!(" {}", shell_quote(a)))
+        .collect();
+    format!(
+        "exec {} --threads {threads} sweep {} --out {} --shard \"${{SLURM_ARRAY_TASK_ID}}/{shards}\"{narrow}",
+        q(exe),
+        q(sweep_copy),
+        q(out),
+    )
+}
+
 /// Validates, then submits the unfinished shards as an array job and the collate job.
 pub fn submit(opts: &SlurmOptions) -> Result<SubmitOutcome, HarnessError> {
     let (graph, text) = load_sweep(&opts.config)?;
+    let graph = opts.narrowing.apply(&graph)?;
     let n_train = graph.trains.len() as u64;
     if opts.shards == 0 || opts.shards > n_train {
         return Err(HarnessError::Invalid {
@@ -241,13 +270,7 @@ pub fn submit(opts: &SlurmOptions) -> Result<SubmitOutcome, HarnessError> {
     write_plan(&out, &graph)?;
     let cwd = std::env::current_dir().map_err(io_err(Path::new(".")))?;
     let q = |p: &Path| shell_quote(&p.display().to_string());
-    let task_cmd = format!(
-        "exec {} --threads {threads} sweep {} --out {} --shard \"${{SLURM_ARRAY_TASK_ID}}/{}\"",
-        q(&exe),
-        q(&copy),
-        q(&out),
-        opts.shards
-    );
+    let task_cmd = task_command(&exe, &copy, &out, opts.shards, threads, &opts.narrowing);
     // `--parsable` job submission: our arguments, the user's, then the wrapped command.
     let submit_job = |ours: Vec<String>, log: &str, cmd: String| -> Result<String, HarnessError> {
         let mut args = vec!["--parsable".to_string()];
@@ -316,6 +339,53 @@ pub fn submit(opts: &SlurmOptions) -> Result<SubmitOutcome, HarnessError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_task_command_passes_the_narrowing_to_the_shell_word_for_word() {
+        let narrowing = Narrowing {
+            seeds: Some(vec![1, 2]),
+            variants: Some(vec!["DP+AWE (eps 0.1, hold 8)".into(), "it's".into()]),
+            ..Default::default()
+        };
+        let cmd = task_command(
+            Path::new("/opt/seg bench"),
+            Path::new("/r/slurm/sweep.toml"),
+            Path::new("/r"),
+            4,
+            1,
+            &narrowing,
+        );
+        // The shell's words, as the task's segbench would receive them.
+        let printed = std::process::Command::new("sh")
+            .arg("-c")
+            .arg(cmd.replacen("exec ", "printf '%s\\n' ", 1))
+            .env("SLURM_ARRAY_TASK_ID", "3")
+            .output()
+            .unwrap();
+        let words: Vec<String> = String::from_utf8(printed.stdout)
+            .unwrap()
+            .lines()
+            .map(String::from)
+            .collect();
+        let expected = [
+            "/opt/seg bench",
+            "--threads",
+            "1",
+            "sweep",
+            "/r/slurm/sweep.toml",
+            "--out",
+            "/r",
+            "--shard",
+            "3/4",
+            "--seeds",
+            "1,2",
+            "--variant",
+            "DP+AWE (eps 0.1, hold 8)",
+            "--variant",
+            "it's",
+        ];
+        assert_eq!(words, expected, "{cmd}");
+    }
 
     #[test]
     fn array_specs_and_quoting() {

@@ -17,5 +17,6 @@ mod replay;
 mod report;
 mod slurm;
 mod sweep_config;
+mod sweep_narrow;
 mod sweep_run;
 mod sweep_table;

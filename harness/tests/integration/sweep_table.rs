@@ -141,6 +141,7 @@ fn write_order_with(root: &Path, tasks: &[&str], labels: &[&str], paper: Vec<Pap
         evals: vec![],
         replay_min_success: 0.95,
         paper,
+        narrowed: None,
     };
     write_plan(root, &plan).unwrap();
 }
