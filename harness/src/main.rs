@@ -175,6 +175,10 @@ enum Cmd {
         /// `(N demos)` suffix: every demo count is paired); repeatable.
         #[arg(long = "paired", value_name = "A,B")]
         paired: Vec<String>,
+        /// Take the paper's numbers from this sweep file's `[paper]` (default: the plan's,
+        /// i.e. those of the last sweep file run into DIR).
+        #[arg(long, value_name = "SWEEP")]
+        paper: Option<PathBuf>,
     },
     /// Two evaluations (eval_info.json files or their directories) of the same task and
     /// episode seeds compared episode by episode (exact two-sided McNemar test).
@@ -378,7 +382,8 @@ fn main() -> Result<()> {
             timing,
             speed,
             paired,
-        } => cmd::table::run(&dir, timing, speed, &paired)?,
+            paper,
+        } => cmd::table::run(&dir, timing, speed, &paired, paper.as_deref())?,
         Cmd::Paired { a, b } => cmd::paired::run_files(&a, &b)?,
         Cmd::Plot {
             dir,

@@ -198,17 +198,45 @@ pub fn markdown(a: &str, b: &str, rows: &[(String, PairedCount)]) -> String {
     s
 }
 
-/// Splits `A,B` into its two row labels.
-pub fn parse_pair(spec: &str) -> Result<(String, String), HarnessError> {
-    match spec.split_once(',') {
-        Some((a, b)) if !a.trim().is_empty() && !b.trim().is_empty() && !b.contains(',') => {
-            Ok((a.trim().to_string(), b.trim().to_string()))
-        }
-        _ => Err(HarnessError::Invalid {
-            what: "--paired".into(),
-            value: spec.to_string(),
-            accepted: "two row labels separated by a comma, e.g. --paired SegDiff,RAND".into(),
-        }),
+/// Splits `A,B` into two row labels of `labels` (the table's variants). A label may hold a
+/// comma: every comma is tried as the separator, and the one split whose two sides are
+/// both labels is taken; with none, a spec with one comma splits there (the unknown row is
+/// then named by [`paired_markdown`]); two such splits are an ambiguity, an error naming both.
+pub fn parse_pair(spec: &str, labels: &[String]) -> Result<(String, String), HarnessError> {
+    let bad = |why: String| HarnessError::Invalid {
+        what: "--paired".into(),
+        value: spec.to_string(),
+        accepted: format!(
+            "two row labels separated by a comma, e.g. --paired SegDiff,RAND{why}; this \
+             table's rows: {}",
+            labels.join(" | ")
+        ),
+    };
+    let splits: Vec<(String, String)> = spec
+        .match_indices(',')
+        .map(|(i, _)| {
+            (
+                spec[..i].trim().to_string(),
+                spec[i + 1..].trim().to_string(),
+            )
+        })
+        .filter(|(a, b)| !a.is_empty() && !b.is_empty())
+        .collect();
+    let known: Vec<&(String, String)> = splits
+        .iter()
+        .filter(|(a, b)| labels.contains(a) && labels.contains(b))
+        .collect();
+    match (known.as_slice(), splits.as_slice()) {
+        ([one], _) => Ok((*one).clone()),
+        ([], [only]) if spec.matches(',').count() == 1 => Ok(only.clone()),
+        ([], _) => Err(bad(String::new())),
+        (many, _) => Err(bad(format!(
+            " (ambiguous: {})",
+            many.iter()
+                .map(|(a, b)| format!("`{a}` vs `{b}`"))
+                .collect::<Vec<_>>()
+                .join(" or ")
+        ))),
     }
 }
 
@@ -332,17 +360,40 @@ mod tests {
     }
 
     #[test]
-    fn pair_specs_are_two_labels() {
+    fn pair_specs_are_two_labels_and_a_label_may_hold_a_comma() {
+        let labels: Vec<String> = ["SegDiff", "RAND", "eta=0, L=10", "L=10", "eta=0"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let pair = |s: &str| parse_pair(s, &labels);
         assert_eq!(
-            parse_pair("SegDiff, RAND").unwrap(),
+            pair("SegDiff, RAND").unwrap(),
             ("SegDiff".into(), "RAND".into())
         );
+        assert_eq!(
+            pair("SegDiff,eta=0, L=10 ").unwrap(),
+            ("SegDiff".into(), "eta=0, L=10".into())
+        );
+        // One comma, unknown rows: split there (the table names the unknown row later).
+        assert_eq!(pair("a,b").unwrap(), ("a".into(), "b".into()));
         for bad in ["SegDiff", "SegDiff,", ",RAND", "a,b,c"] {
-            let e = parse_pair(bad).unwrap_err().to_string();
+            let e = pair(bad).unwrap_err().to_string();
             assert!(
-                e.contains(bad) && e.contains("--paired SegDiff,RAND"),
+                e.contains(bad)
+                    && e.contains("--paired SegDiff,RAND")
+                    && e.contains("RAND | eta=0, L=10"),
                 "{e}"
             );
         }
+        // Two splits that both name rows are refused, naming both.
+        let mut more = labels.clone();
+        more.extend(["L=10,RAND".to_string(), "eta=0,L=10".to_string()]);
+        let e = parse_pair("eta=0,L=10,RAND", &more)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("ambiguous") && e.contains("`eta=0` vs `L=10,RAND`"),
+            "{e}"
+        );
     }
 }

@@ -476,18 +476,50 @@ fn write_table_files(root: &Path, table: &Table) -> Result<(), HarnessError> {
     Ok(())
 }
 
-/// `segbench table DIR [--timing] [--speed] [--paired A,B ...]`: prints the Markdown table
+/// `segbench table DIR [--timing] [--speed] [--paired A,B ...] [--paper SWEEP]`: prints the Markdown table
 /// and writes the table files (with `--timing`, also the success / time table,
 /// [`super::timing_table`]; with `--speed`, the speed / DTE-branch diagnostics,
 /// [`super::speed_table`]; with `--paired`, rows compared episode by episode,
 /// [`super::paired`]). Every `--paired` row is checked against the results before any file
 /// is written.
-pub fn run(dir: &Path, timing: bool, speed: bool, paired: &[String]) -> Result<(), HarnessError> {
+///
+/// `paper`: a sweep file whose `[paper]` numbers replace the plan's (the plan holds those of
+/// the last sweep file run into DIR, so a directory that merged several sweeps, or a
+/// narrowed file without a `[paper]` table, prints the full table's with
+/// `--paper configs/sweeps/robomimic_mid.toml`).
+pub fn run(
+    dir: &Path,
+    timing: bool,
+    speed: bool,
+    paired: &[String],
+    paper: Option<&Path>,
+) -> Result<(), HarnessError> {
+    let paper_cells = paper
+        .map(|p| crate::sweep::graph::load_sweep(p).map(|(g, _)| g.paper))
+        .transpose()?;
+    let (mut table, res) = build_tables(dir)?;
+    if let (Some(cells), Some(p)) = (paper_cells, paper) {
+        let matched = cells
+            .iter()
+            .filter(|c| {
+                table.rows.iter().any(|r| {
+                    r.variant == c.variant
+                        && r.n_demos == c.n_demos
+                        && table.tasks.contains(&c.task)
+                })
+            })
+            .count();
+        eprintln!(
+            "paper numbers from {}: {matched} of its {} cells match a row of this table",
+            p.display(),
+            cells.len()
+        );
+        table.paper = cells;
+    }
     let pairs = paired
         .iter()
-        .map(|p| super::paired::parse_pair(p))
+        .map(|p| super::paired::parse_pair(p, &res.variants))
         .collect::<Result<Vec<_>, _>>()?;
-    let (table, res) = build_tables(dir)?;
     let paired_md = if pairs.is_empty() {
         None
     } else {

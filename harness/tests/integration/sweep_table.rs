@@ -480,7 +480,7 @@ fn a_bad_paired_row_is_refused_before_any_table_file_is_written() {
     let r = dir.path();
     write_segdiff_and_rand(r);
     write_order_with(r, &[A, B], &["SegDiff", "RAND"], vec![]);
-    let e = segbench::cmd::table::run(r, false, false, &["SegDiff,INV".to_string()])
+    let e = segbench::cmd::table::run(r, false, false, &["SegDiff,INV".to_string()], None)
         .unwrap_err()
         .to_string();
     assert!(e.contains("INV") && e.contains("SegDiff, RAND"), "{e}");
@@ -488,10 +488,68 @@ fn a_bad_paired_row_is_refused_before_any_table_file_is_written() {
         assert!(!r.join(f).exists(), "{f} was written before the check");
     }
     // The same call with known rows writes all four.
-    segbench::cmd::table::run(r, false, false, &["SegDiff,RAND".to_string()]).unwrap();
+    segbench::cmd::table::run(r, false, false, &["SegDiff,RAND".to_string()], None).unwrap();
     for f in ["table.md", "table.csv", "cells.csv", PAIRED_FILE] {
         assert!(r.join(f).exists(), "{f} missing");
     }
+}
+
+#[test]
+fn paper_numbers_come_from_the_named_sweep_file_over_the_plans() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = dir.path();
+    write_segdiff_and_rand(r);
+    // The plan (the last sweep run into r) gives SegDiff on A 70%.
+    let plan_paper = vec![PaperCell {
+        variant: "SegDiff".into(),
+        task: A.into(),
+        n_demos: 50,
+        success: 0.7,
+    }];
+    write_order_with(r, &[A, B], &["SegDiff", "RAND"], plan_paper);
+    let sweep = r.join("full.toml");
+    std::fs::write(
+        &sweep,
+        r#"
+name = "full"
+tasks = ["reach_target", "lift_cube"]
+demos = [50]
+seeds = [0, 1]
+
+[[variant]]
+label = "SegDiff"
+
+[[variant]]
+label = "RAND"
+eval_sets = { mode = "rand" }
+
+[paper.SegDiff]
+lift_cube = { 50 = 0.55 }
+
+[paper.RAND]
+reach_target = { 50 = 0.25 }
+"#,
+    )
+    .unwrap();
+    segbench::cmd::table::run(r, false, false, &[], None).unwrap();
+    let md = std::fs::read_to_string(r.join("table.md")).unwrap();
+    assert!(
+        md.contains("(paper 70.0)") && !md.contains("(paper 55.0)"),
+        "{md}"
+    );
+    segbench::cmd::table::run(r, false, false, &[], Some(&sweep)).unwrap();
+    let md = std::fs::read_to_string(r.join("table.md")).unwrap();
+    assert!(
+        md.contains("(paper 55.0)") && md.contains("(paper 25.0)") && !md.contains("(paper 70.0)"),
+        "{md}"
+    );
+    // A bad sweep file is refused before any table file changes.
+    std::fs::write(r.join("bad.toml"), "name = \"x\"\nbogus = 1\n").unwrap();
+    let e = segbench::cmd::table::run(r, false, false, &[], Some(&r.join("bad.toml")))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("bogus"), "{e}");
+    assert_eq!(std::fs::read_to_string(r.join("table.md")).unwrap(), md);
 }
 
 #[test]
