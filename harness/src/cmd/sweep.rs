@@ -13,7 +13,7 @@ use crate::sweep::run::{run_sweep, RunOptions};
 use crate::sweep::shard::Shard;
 use crate::sweep::shard_state::{self, recorded_counts, shard_rows, ShardState};
 use crate::sweep::slurm::{submissions, submit, SlurmOptions};
-use crate::sweep::status::{eval_status, plan_status, train_status, Status};
+use crate::sweep::status::{plan_status, Status};
 use crate::sweep::workers::{parse_worker, partition, run_children};
 
 /// `segbench sweep` arguments.
@@ -345,8 +345,12 @@ fn run_workers(
     opts: &RunOptions,
     threads: usize,
 ) -> Result<(), HarnessError> {
-    // A dry run of the whole shard: the checks of a real run, before any child starts.
-    run_sweep(
+    // A dry run of the whole shard: the checks of a real run, before any child starts. Its
+    // summary lists the unfinished trainings (the model or one of its evaluations missing):
+    // only those are split, so a resumed run gives every worker a share of what is left;
+    // each child gets its keys from here rather than splitting again from statuses it
+    // would read a moment later.
+    let summary = run_sweep(
         graph,
         text,
         &RunOptions {
@@ -355,20 +359,11 @@ fn run_workers(
         },
     )?;
     let exe = std::env::current_exe().map_err(crate::error::io_err(Path::new("segbench")))?;
-    // Only unfinished trainings (the model or one of its evaluations missing) are split, so
-    // a resumed run gives every worker a share of what is left; each child gets its keys
-    // from here rather than splitting again from statuses it would read a moment later.
-    let jobs = opts.shard.select(graph);
-    let mut keys: Vec<&str> = Vec::new();
-    for t in &jobs.trains {
-        let mut done = train_status(&opts.out, t)? == Status::Done;
-        for e in jobs.evals.iter().filter(|e| e.train_key == t.key) {
-            done = done && eval_status(&opts.out, e)? == Status::Done;
-        }
-        if !done {
-            keys.push(&t.key);
-        }
-    }
+    let keys: Vec<&str> = summary
+        .unfinished_trains
+        .iter()
+        .map(String::as_str)
+        .collect();
     let parts = partition(graph, &keys, args.jobs);
     let n = parts.len();
     std::fs::create_dir_all(&opts.out).map_err(crate::error::io_err(&opts.out))?;

@@ -103,6 +103,9 @@ pub struct RunSummary {
     pub failed: Vec<JobFailure>,
     /// Wall time in seconds.
     pub wall_s: f64,
+    /// Keys of the shard's trainings that are unfinished (the model or one of its
+    /// evaluations missing), in graph order, as read at the start: what `--jobs` splits.
+    pub unfinished_trains: Vec<String>,
 }
 
 impl RunSummary {
@@ -139,7 +142,8 @@ pub fn run_sweep(
         let keys: Vec<&str> = jobs.trains.iter().map(|t| t.key.as_str()).collect();
         let mine: HashSet<String> = match &opts.worker_keys {
             Some(given) => {
-                if let Some(bad) = given.iter().find(|k| !keys.contains(&k.as_str())) {
+                let known: HashSet<&str> = keys.iter().copied().collect();
+                if let Some(bad) = given.iter().find(|k| !known.contains(k.as_str())) {
                     return Err(HarnessError::Invalid {
                         what: "--worker-keys".into(),
                         value: bad.clone(),
@@ -224,6 +228,20 @@ pub fn run_sweep(
             .map(|(t, _)| *t),
         |t| collected.contains(t.collect_key.as_str()),
     )?;
+    let eval_missing: HashSet<&str> = jobs
+        .evals
+        .iter()
+        .zip(&eval_st)
+        .filter(|(_, s)| **s != Status::Done)
+        .map(|(e, _)| e.train_key.as_str())
+        .collect();
+    summary.unfinished_trains = jobs
+        .trains
+        .iter()
+        .zip(&train_st)
+        .filter(|(t, s)| **s != Status::Done || eval_missing.contains(t.key.as_str()))
+        .map(|(t, _)| t.key.clone())
+        .collect();
     if opts.dry_run {
         return Ok(summary);
     }

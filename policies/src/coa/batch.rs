@@ -73,16 +73,35 @@ pub(crate) struct ChainBatch {
     pub groups: Vec<ChainGroup>,
 }
 
+/// The sizes a batch is built to.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ChainShape {
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Longest chain (the network's `chain_len`): chains are capped at it.
+    pub chain_len: usize,
+    /// Multi-token prediction heads.
+    pub heads: usize,
+    /// Length groups ([`LENGTH_GROUPS`] in training).
+    pub groups: usize,
+}
+
 impl ChainBatch {
     /// The batch of `draws` (`(segment index, start index)` pairs) from `data`, rows sorted
-    /// by chain length (stable, so deterministic) into `groups` groups; chains are capped at
-    /// `n` actions, the network's `chain_len`.
+    /// by chain length (stable, so deterministic) into `shape.groups` groups; chains are
+    /// capped at `shape.chain_len` actions.
     pub fn build(
         data: &ChainData,
         draws: &[(usize, usize)],
-        (obs_dim, n, heads, groups): (usize, usize, usize, usize),
+        shape: ChainShape,
         device: &Device,
     ) -> Result<Self> {
+        let ChainShape {
+            obs_dim,
+            chain_len: n,
+            heads,
+            groups,
+        } = shape;
         let chain = |&(s, idx): &(usize, usize)| (data.segments[s].len() - idx).clamp(1, n);
         let mut order: Vec<&(usize, usize)> = draws.iter().collect();
         order.sort_by_key(|d| chain(d));
@@ -132,13 +151,9 @@ pub(crate) fn chain_loss(
     ctx: &mut Ctx,
 ) -> Result<[Tensor; 3]> {
     let memory = net.encode(&b.obs, &b.proprio, ctx)?;
-    let (mut act_sum, mut lat_sum, mut valid) = (None::<Tensor>, None::<Tensor>, 0.0f32);
-    let add = |acc: Option<Tensor>, t: Tensor| -> Result<Option<Tensor>> {
-        Ok(Some(match acc {
-            None => t,
-            Some(a) => (a + t)?,
-        }))
-    };
+    // Sums start from zero (0 + x is exact, so the loss is the one summed from the first).
+    let zero = Tensor::new(0.0f32, memory.device())?;
+    let (mut act_sum, mut lat_sum, mut valid) = (zero.clone(), zero, 0.0f32);
     let mut row = 0;
     for g in &b.groups {
         let rows = g.seq.dim(0)?;
@@ -155,14 +170,13 @@ pub(crate) fn chain_loss(
             .abs()?
             .broadcast_mul(&g.mask)?
             .sum_all()?;
-        act_sum = add(act_sum, act)?;
-        lat_sum = add(lat_sum, lat)?;
+        act_sum = (act_sum + act)?;
+        lat_sum = (lat_sum + lat)?;
     }
-    let zero = || Tensor::new(0.0f32, memory.device());
     let valid = valid.max(1.0);
     let d = cfg.net.hidden_dim;
-    let l_act = (act_sum.map_or_else(zero, Ok)? / f64::from(valid * ENC_DIM as f32))?;
-    let l_lat = (lat_sum.map_or_else(zero, Ok)? / f64::from(valid * d as f32))?;
+    let l_act = (act_sum / f64::from(valid * ENC_DIM as f32))?;
+    let l_lat = (lat_sum / f64::from(valid * d as f32))?;
     let loss = (&l_act + (&l_lat * cfg.latent_weight)?)?;
     Ok([loss, l_act, l_lat])
 }

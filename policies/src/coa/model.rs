@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use segbench_core::ObsLayout;
 
 use crate::api::{ModelCard, RegisteredModel, TrainData, Trained};
-use crate::coa::batch::{chain_loss, ChainBatch, ChainData, LENGTH_GROUPS};
+use crate::coa::batch::{chain_loss, ChainBatch, ChainData, ChainShape, LENGTH_GROUPS};
 use crate::coa::config::{CoaConfig, CoaInference};
 use crate::coa::net::{CoaNet, CoaTokens};
 use crate::coa::policy::CoaPolicy;
@@ -330,7 +330,12 @@ pub fn train_coa(
         let draws: Vec<(usize, usize)> = (0..bs)
             .map(|_| draw(&mut data_rng, &data.segments))
             .collect();
-        let shape = (obs_dim, n, heads, LENGTH_GROUPS);
+        let shape = ChainShape {
+            obs_dim,
+            chain_len: n,
+            heads,
+            groups: LENGTH_GROUPS,
+        };
         let batch = ChainBatch::build(&data, &draws, shape, device)?;
         let [loss, l_act, l_lat] = chain_loss(&model.net, &batch, cfg, &mut Ctx::Train(&mut rng))?;
         let terms = [&loss, &l_act, &l_lat];
