@@ -43,6 +43,14 @@ fn list<T: std::fmt::Display>(v: &[T]) -> String {
         .join(", ")
 }
 
+/// The distinct values of several lists, sorted.
+fn sorted_union<'a, T: Ord + Copy + 'a>(lists: impl Iterator<Item = &'a Vec<T>>) -> Vec<T> {
+    let mut all: Vec<T> = lists.flatten().copied().collect();
+    all.sort_unstable();
+    all.dedup();
+    all
+}
+
 /// Checks every requested value against the sweep's values of that axis.
 fn check_subset<T: PartialEq + std::fmt::Display>(
     flag: &str,
@@ -138,20 +146,8 @@ impl Narrowing {
             return Ok(graph.clone());
         }
         let labels: Vec<String> = graph.variants.iter().map(|v| v.label.clone()).collect();
-        let mut demos: Vec<usize> = graph
-            .variants
-            .iter()
-            .flat_map(|v| v.demos.clone())
-            .collect();
-        demos.sort_unstable();
-        demos.dedup();
-        let mut seeds: Vec<u64> = graph
-            .variants
-            .iter()
-            .flat_map(|v| v.seeds.clone())
-            .collect();
-        seeds.sort_unstable();
-        seeds.dedup();
+        let demos = sorted_union(graph.variants.iter().map(|v| &v.demos));
+        let seeds = sorted_union(graph.variants.iter().map(|v| &v.seeds));
         check_subset(
             "--tasks",
             self.tasks.as_deref().unwrap_or(&[]),
