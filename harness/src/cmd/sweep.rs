@@ -193,6 +193,9 @@ fn status(dir: &Path) -> Result<(), HarnessError> {
         dir.display(),
         count
     );
+    if let Some(n) = &graph.narrowed {
+        println!("the last run was narrowed to {}", n.describe());
+    }
     println!("| shard | state | jobs done | host | Slurm job | started | ended |");
     println!("|---|---|---:|---|---|---|---|");
     for r in &rows {

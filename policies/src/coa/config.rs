@@ -116,6 +116,30 @@ pub struct CoaInference {
     /// keyframe than the previous action, else the next column is tried. Default 0.002.
     #[serde(alias = "progress")]
     pub min_progress: f32,
+    /// Keyframe hold, a departure from the paper for controllers that lag (robosuite's OSC):
+    /// once the keyframe column is executed, the keyframe action is repeated for up to this
+    /// many further control steps, ending early when the end effector is within
+    /// `keyframe_hold_tol` of it, before the next segment's first chain. 0 (default, and the
+    /// `paper` profile): the next chain starts at the next step, as the authors' code does
+    /// (under a motion planner every action is reached before the next). Absent from saved
+    /// configs when 0, so models trained before it keep their keys.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub keyframe_hold: usize,
+    /// Arrival distance that ends a keyframe hold early, in metres of end-effector position.
+    /// Default 0.01 (SegDiff's `delta_r`). Absent from saved configs at the default.
+    #[serde(skip_serializing_if = "is_default_hold_tol")]
+    pub keyframe_hold_tol: f32,
+}
+
+/// Default [`CoaInference::keyframe_hold_tol`] (metres).
+pub const DEFAULT_HOLD_TOL: f32 = 0.01;
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
+}
+
+fn is_default_hold_tol(v: &f32) -> bool {
+    *v == DEFAULT_HOLD_TOL
 }
 
 impl Default for CoaInference {
@@ -127,6 +151,8 @@ impl Default for CoaInference {
             temporal_ensemble: true,
             ensemble_gain: 0.01,
             min_progress: 0.002,
+            keyframe_hold: 0,
+            keyframe_hold_tol: DEFAULT_HOLD_TOL,
         }
     }
 }
@@ -140,6 +166,7 @@ impl InferenceOverrides for CoaInference {
         checks::non_negative("stop_threshold", self.stop_threshold)?;
         checks::finite("ensemble_gain", self.ensemble_gain)?;
         checks::non_negative("min_progress", self.min_progress)?;
+        checks::non_negative("keyframe_hold_tol", self.keyframe_hold_tol)?;
         Ok(())
     }
 }

@@ -8,7 +8,9 @@
 //! draw; a slot's state is its ensemble buffer. Telemetry per slot and step: `chain_len`,
 //! the stop reason as the branch (`stop_rule` / `stop_cap`), `guard_advances` (columns the
 //! progress guard skipped), `ensemble_rows`, `keyframe_reset` (1 when the keyframe column
-//! was executed and the segment restarted), `inference_ms` and `batch`.
+//! was executed and the segment restarted), `inference_ms` and `batch`; a step that repeats
+//! a held keyframe (`keyframe_hold`, off in the paper profile) has the branch
+//! `keyframe_hold` and `keyframe_hold = 1` instead.
 
 use std::time::Instant;
 
@@ -21,10 +23,21 @@ use crate::codec::{decode, decode_all, ENC_DIM};
 use crate::common::error::{EngineError, Result};
 use crate::common::slots::{slot_policy, SlotState, Slots};
 
+/// A keyframe being repeated after its column was executed (`keyframe_hold`).
+#[derive(Debug)]
+struct Hold {
+    action: Action,
+    /// Unnormalised keyframe position (metres).
+    target: [f32; 3],
+    /// Further steps it may still be repeated.
+    left: usize,
+}
+
 #[derive(Debug)]
 struct Slot {
     /// `None` until the first step (the width comes from the model).
     ensemble: Option<ReverseEnsemble>,
+    hold: Option<Hold>,
     telemetry: Telemetry,
 }
 
@@ -32,6 +45,7 @@ impl SlotState for Slot {
     fn fresh(_seed: u64) -> Self {
         Slot {
             ensemble: None,
+            hold: None,
             telemetry: Telemetry::default(),
         }
     }
@@ -88,6 +102,7 @@ impl CoaPolicy {
     fn step_batch(&mut self, obs: &[ObsHistory]) -> Result<Vec<Action>> {
         let obs_dim = self.model.meta.tokens.obs_dim;
         let mut rows = Vec::with_capacity(obs.len() * obs_dim);
+        let mut positions = Vec::with_capacity(obs.len());
         for hist in obs {
             let cur = hist
                 .current()
@@ -96,6 +111,8 @@ impl CoaPolicy {
                 return Err(EngineError::shape("observation", obs_dim, cur.state.len()));
             }
             rows.extend_from_slice(&cur.state);
+            let p = self.model.meta.proprio.encode(&cur.state);
+            positions.push([p[0], p[1], p[2]]);
         }
         let t0 = Instant::now();
         let chains = self
@@ -106,7 +123,24 @@ impl CoaPolicy {
         let inf = self.inference.clone();
         let detail = self.slots.detail();
         let mut actions = Vec::with_capacity(obs.len());
-        for (slot, chain) in self.slots.iter_mut().zip(&chains) {
+        for ((slot, chain), pos) in self.slots.iter_mut().zip(&chains).zip(&positions) {
+            if let Some(action) = continue_hold(&mut slot.hold, pos, inf.keyframe_hold_tol) {
+                // The keyframe again: this step's chain is not used (the segment ended).
+                let mut t = Telemetry {
+                    branch: Some("keyframe_hold".to_string()),
+                    ..Default::default()
+                };
+                for (k, v) in [
+                    ("keyframe_hold", 1.0),
+                    ("inference_ms", infer_ms),
+                    ("batch", obs.len() as f64),
+                ] {
+                    t.values.insert(k.to_string(), v);
+                }
+                slot.telemetry = t;
+                actions.push(action);
+                continue;
+            }
             let ens = slot
                 .ensemble
                 .get_or_insert_with(|| ReverseEnsemble::new(width, ENC_DIM));
@@ -157,10 +191,69 @@ impl CoaPolicy {
                 t.values.insert(k.to_string(), v);
             }
             slot.telemetry = t;
+            if step.keyframe && inf.keyframe_hold > 0 {
+                slot.hold = Some(Hold {
+                    action,
+                    target: [a[0], a[1], a[2]],
+                    left: inf.keyframe_hold,
+                });
+            }
             actions.push(action);
         }
         Ok(actions)
     }
 }
 
+/// The held keyframe action to execute again, if the hold goes on: steps are left and the
+/// end effector at `pos` is farther than `tol` from the keyframe. Ends the hold otherwise.
+fn continue_hold(hold: &mut Option<Hold>, pos: &[f32; 3], tol: f32) -> Option<Action> {
+    let h = hold.as_mut()?;
+    let d = h
+        .target
+        .iter()
+        .zip(pos)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f32>()
+        .sqrt();
+    if h.left > 0 && d > tol {
+        h.left -= 1;
+        Some(h.action)
+    } else {
+        *hold = None;
+        None
+    }
+}
+
 slot_policy!(CoaPolicy, POLICY_NAME, |_p| 1);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn held(left: usize) -> Option<Hold> {
+        Some(Hold {
+            action: Action::new([0.1, 0.2, 0.3], [1.0, 0.0, 0.0, 0.0], 1.0),
+            target: [0.1, 0.2, 0.3],
+            left,
+        })
+    }
+
+    #[test]
+    fn a_hold_repeats_the_keyframe_until_arrival_or_its_steps_run_out() {
+        let far = [0.1, 0.2, 0.35];
+        // Two steps allowed, never arriving: repeated twice, then released.
+        let mut h = held(2);
+        assert!(continue_hold(&mut h, &far, 0.01).is_some());
+        assert!(continue_hold(&mut h, &far, 0.01).is_some());
+        assert!(continue_hold(&mut h, &far, 0.01).is_none());
+        assert!(h.is_none());
+        // Arrival (within 1 cm) ends it at once.
+        let mut h = held(5);
+        let a = continue_hold(&mut h, &far, 0.01).unwrap();
+        assert_eq!(a.pos(), [0.1, 0.2, 0.3]);
+        assert!(continue_hold(&mut h, &[0.1, 0.2, 0.305], 0.01).is_none());
+        assert!(h.is_none());
+        // No hold: nothing to repeat.
+        assert!(continue_hold(&mut None, &far, 0.01).is_none());
+    }
+}

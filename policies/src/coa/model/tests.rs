@@ -257,6 +257,48 @@ fn the_policy_reports_chain_stop_and_guard_telemetry() {
 }
 
 #[test]
+fn a_keyframe_hold_repeats_the_executed_keyframe_then_starts_a_new_segment() {
+    let eps: Vec<_> = (0..2).map(episode).collect();
+    let m = train(&eps, &cfg(3, 0));
+    let hold = 3;
+    let inf = CoaInference {
+        keyframe_hold: hold,
+        // Never "arrived": the observation below does not move.
+        keyframe_hold_tol: 0.0,
+        ..CoaInference::default()
+    };
+    let mut p = CoaPolicy::new(m, inf).unwrap();
+    p.reset(1, 7).unwrap();
+    let hist = ObsHistory {
+        frames: vec![Observation::new(eps[0].obs[0].clone())],
+    };
+    let mut steps = Vec::new();
+    for _ in 0..60 {
+        let a = p.act(std::slice::from_ref(&hist)).unwrap()[0];
+        let tel = &p.telemetry()[0];
+        let branch = tel.branch.clone().unwrap();
+        let reset = tel.values.get("keyframe_reset").copied() == Some(1.0);
+        steps.push((a, branch, reset));
+    }
+    let first = steps
+        .iter()
+        .position(|s| s.2)
+        .expect("no keyframe reset in 60 steps: the test needs one");
+    assert!(first + hold < steps.len());
+    for s in &steps[first + 1..=first + hold] {
+        assert_eq!(s.1, "keyframe_hold");
+        assert_eq!(
+            s.0, steps[first].0,
+            "a held step must repeat the keyframe action"
+        );
+    }
+    // Then a new segment's chain runs again.
+    assert_ne!(steps[first + hold + 1].1, "keyframe_hold");
+    // The default (0) never holds.
+    assert!(CoaInference::default().keyframe_hold == 0);
+}
+
+#[test]
 fn length_grouped_padding_gives_the_loss_of_padding_to_chain_len() {
     // Training pads each length group of a batch only to its longest chain; with the causal
     // decoder and zero-weight padding the loss must equal the one of a single group padded
