@@ -54,11 +54,6 @@ fn log(o: &Output) -> String {
     )
 }
 
-/// Every evaluation under `root` apart from timings and paths, by relative path.
-fn eval_files(root: &Path) -> BTreeMap<PathBuf, serde_json::Value> {
-    eval_results(root)
-}
-
 /// Every model's weights under `root`, by relative path.
 fn models(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     contents(root, "model.safetensors", |p| std::fs::read(p).unwrap())
@@ -98,13 +93,13 @@ fn a_narrowed_run_is_the_full_runs_subset_and_the_full_run_does_only_the_rest() 
     let full = dir.path().join("full");
     let o = sweep(&cfg, &full, &[]);
     assert!(o.status.success(), "{}", log(&o));
-    let all = eval_files(&full);
+    let all = eval_results(&full);
     assert_eq!(all.len(), 4, "2 variants x 2 seeds: {:?}", all.keys());
 
     let part = dir.path().join("part");
     let o = sweep(&cfg, &part, &["--seeds", "1", "--jobs", "2"]);
     assert!(o.status.success(), "{}", log(&o));
-    let narrowed = eval_files(&part);
+    let narrowed = eval_results(&part);
     let seed1: BTreeMap<PathBuf, serde_json::Value> = all
         .iter()
         .filter(|(p, _)| p.to_string_lossy().contains("seed1"))
@@ -157,7 +152,7 @@ fn a_narrowed_run_is_the_full_runs_subset_and_the_full_run_does_only_the_rest() 
     assert!(o.status.success(), "{run}");
     assert_eq!(mtimes(&part), before, "seed 1 was run again:\n{run}");
     assert!(
-        eval_files(&part) == all,
+        eval_results(&part) == all,
         "the merged directory should equal the full run"
     );
     assert!(models(&part) == full_models);
