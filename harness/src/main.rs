@@ -294,6 +294,9 @@ fn main() -> Result<()> {
         std::env::set_var("RUST_LIB_BACKTRACE", "0");
     }
     let cli = Cli::parse();
+    // A misspelt SEGBENCH_SIMD would otherwise be ignored and the run go on at another
+    // kernel level than asked.
+    segbench_policies::nets::simd::check_env()?;
     let threads = cli.threads.max(1);
     segbench_policies::set_compute_threads(threads).map_err(|e| anyhow::anyhow!("{e}"))?;
     rayon::ThreadPoolBuilder::new()

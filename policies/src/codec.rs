@@ -49,7 +49,7 @@ pub fn encode_all(actions: &[Action]) -> Vec<f32> {
 
 /// Decodes a flat row-major buffer of encoded actions.
 pub fn decode_all(flat: &[f32]) -> Result<Vec<Action>, CoreError> {
-    if flat.len() % ENC_DIM != 0 {
+    if !flat.len().is_multiple_of(ENC_DIM) {
         return Err(CoreError::Trajectory(format!(
             "encoded buffer of {} values is not a multiple of {ENC_DIM}",
             flat.len()

@@ -123,7 +123,7 @@ impl CondModel {
     /// Normalises flat observation-history rows (`n * cond_dim`) into a `(n, C)` tensor.
     pub fn cond_tensor(&self, rows: &[f32]) -> Result<Tensor> {
         let c = self.spec.shape.cond_dim;
-        if c == 0 || rows.len() % c != 0 {
+        if c == 0 || !rows.len().is_multiple_of(c) {
             return Err(EngineError::shape(
                 "condition rows",
                 format!("multiple of {c}"),

@@ -522,7 +522,7 @@ impl Track {
         if stride > 1 && !(a..b).step_by(stride).all(ok) {
             return false;
         }
-        (a..b).all(|j| (stride > 1 && (j - a) % stride == 0) || ok(j))
+        (a..b).all(|j| (stride > 1 && (j - a).is_multiple_of(stride)) || ok(j))
     }
 
     /// Writes the errors of frames `a..b` of segment `a -> b` into `out` (nothing if `a == b`).

@@ -327,7 +327,7 @@ pub fn resample_flat(
     len: usize,
     interp: Interpolation,
 ) -> Result<Vec<f32>, CoreError> {
-    if rows.is_empty() || rows.len() % ACTION_DIM != 0 {
+    if rows.is_empty() || !rows.len().is_multiple_of(ACTION_DIM) {
         return Err(CoreError::Trajectory(format!(
             "flat action buffer has {} values; need a non-zero multiple of {ACTION_DIM}",
             rows.len()

@@ -103,7 +103,7 @@ impl ActModel {
     /// `n * chunk_size * 10` unnormalised encoded actions.
     pub fn predict(&self, obs_rows: &[f32]) -> Result<Vec<f32>> {
         let d = self.meta.tokens.obs_dim;
-        if obs_rows.is_empty() || obs_rows.len() % d != 0 {
+        if obs_rows.is_empty() || !obs_rows.len().is_multiple_of(d) {
             return Err(EngineError::shape(
                 "observation rows",
                 format!("a positive multiple of {d}"),

@@ -106,7 +106,7 @@ impl BcModel {
     /// `n * chunk_size * ENC_DIM` unnormalised encoded actions.
     pub fn predict(&self, cond_rows: &[f32]) -> Result<Vec<f32>> {
         let d = self.cond_dim();
-        if cond_rows.is_empty() || cond_rows.len() % d != 0 {
+        if cond_rows.is_empty() || !cond_rows.len().is_multiple_of(d) {
             return Err(EngineError::shape("BC input rows", d, cond_rows.len()));
         }
         let mut x = cond_rows.to_vec();

@@ -67,7 +67,7 @@ impl CoaNetConfig {
 
     /// Checks the sizes, naming the bad one.
     pub fn validate(&self) -> Result<()> {
-        if self.hidden_dim < 4 || self.hidden_dim % 2 != 0 {
+        if self.hidden_dim < 4 || !self.hidden_dim.is_multiple_of(2) {
             return Err(EngineError::invalid(
                 "net.hidden_dim",
                 self.hidden_dim,

@@ -150,7 +150,7 @@ impl CoaModel {
     /// Normalised observation rows and proprio rows of raw observations (`n * obs_dim`).
     pub fn inputs(&self, obs_rows: &[f32]) -> Result<(Tensor, Tensor)> {
         let d = self.meta.tokens.obs_dim;
-        if obs_rows.is_empty() || obs_rows.len() % d != 0 {
+        if obs_rows.is_empty() || !obs_rows.len().is_multiple_of(d) {
             return Err(EngineError::shape(
                 "observation rows",
                 format!("a positive multiple of {d}"),

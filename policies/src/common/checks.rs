@@ -15,7 +15,7 @@ pub fn at_least_one(fields: &[(&str, u64)]) -> Result<()> {
 
 /// `n_head` (field `name`) is a positive divisor of the width `dim` (field `dim_name`).
 pub fn head_divides(name: &str, n_head: usize, dim_name: &str, dim: usize) -> Result<()> {
-    if n_head == 0 || dim % n_head != 0 {
+    if n_head == 0 || !dim.is_multiple_of(n_head) {
         return Err(EngineError::invalid(
             name,
             n_head,

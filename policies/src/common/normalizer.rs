@@ -79,7 +79,7 @@ impl MinMaxNormalizer {
 
     /// Fits on host data: `data` is rows of `dim` values (`data.len()` a positive multiple of `dim`).
     pub fn fit(data: &[f32], dim: usize) -> Result<Self> {
-        if dim == 0 || data.is_empty() || data.len() % dim != 0 {
+        if dim == 0 || data.is_empty() || !data.len().is_multiple_of(dim) {
             return Err(EngineError::shape(
                 "normalizer training data",
                 format!("a positive multiple of dim {dim} values"),
@@ -168,7 +168,7 @@ impl MinMaxNormalizer {
     }
 
     fn check_len(&self, len: usize) -> Result<()> {
-        if len % self.dim() != 0 {
+        if !len.is_multiple_of(self.dim()) {
             return Err(EngineError::shape(
                 "values to (un)normalize",
                 format!("a multiple of {}", self.dim()),

@@ -125,7 +125,7 @@ impl<const N: usize> LossWindow<N> {
             *s += f64::from(t);
         }
         self.n += 1;
-        if (step + 1) % self.every != 0 && step + 1 != self.total {
+        if !(step + 1).is_multiple_of(self.every) && step + 1 != self.total {
             return None;
         }
         let m = self.n as f64;

@@ -201,7 +201,7 @@ impl Activation {
 /// with `w_i = exp(-ln(10000) i / (dim/2 - 1))`, diffusion_policy's `SinusoidalPosEmb`.
 /// `dim` must be even and at least 4.
 pub fn sinusoidal_embedding(t: &Tensor, dim: usize) -> Result<Tensor> {
-    if dim < 4 || dim % 2 != 0 {
+    if dim < 4 || !dim.is_multiple_of(2) {
         return Err(EngineError::invalid(
             "time embedding dim",
             dim,

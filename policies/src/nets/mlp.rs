@@ -45,7 +45,7 @@ impl MlpConfig {
                 "a non-empty list of positive widths",
             ));
         }
-        if self.time_emb_dim < 4 || self.time_emb_dim % 2 != 0 {
+        if self.time_emb_dim < 4 || !self.time_emb_dim.is_multiple_of(2) {
             return Err(EngineError::invalid(
                 "mlp.time_emb_dim",
                 self.time_emb_dim,

@@ -14,7 +14,7 @@ pub mod fused;
 pub mod layers;
 pub mod mlp;
 pub mod simd;
-mod skinny;
+pub mod skinny;
 pub mod tokens;
 pub mod transformer;
 pub mod vexp;
@@ -81,7 +81,7 @@ impl NetShape {
         let ok = if self.cond_dim == 0 {
             self.cond_tokens == 0
         } else {
-            self.cond_tokens > 0 && self.cond_dim % self.cond_tokens == 0
+            self.cond_tokens > 0 && self.cond_dim.is_multiple_of(self.cond_tokens)
         };
         if !ok {
             return Err(EngineError::invalid(

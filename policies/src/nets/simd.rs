@@ -7,36 +7,116 @@
 //! enabled, and picks the AVX2 build when the CPU reports the feature. The two builds give
 //! bit-identical results: the bodies contain no fused multiply-adds (Rust never contracts
 //! `a * b + c`), every vectorised loop is element-wise, and sums keep their sequential
-//! order; the kernels' tests check that on the same inputs. `SEGBENCH_SIMD=portable` forces
-//! the baseline build (for debugging and for comparing the two).
+//! order; the kernels' tests check that on the same inputs. [`Level`] is the process's
+//! choice: what the CPU has, lowered by `SEGBENCH_SIMD` (`portable` forces the baseline
+//! builds, for debugging and for comparing; `avx2` keeps the small-row product
+//! (`nets/skinny.rs`), the one kernel with an AVX-512 build, on AVX2).
 
 use std::sync::atomic::{AtomicU8, Ordering};
 
-/// 0: not decided yet; 1: AVX2; 2: portable.
+/// The widest SIMD build a kernel may use, in increasing order of width.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Level {
+    /// The baseline target's code (SSE2 on x86-64); products go to `gemm`.
+    Portable,
+    /// AVX2 + FMA builds (8 f32 lanes).
+    Avx2,
+    /// AVX-512F builds where a kernel has one (16 f32 lanes; only the small-row product
+    /// today), AVX2 builds elsewhere.
+    Avx512,
+}
+
+/// `SEGBENCH_SIMD` names no level this build knows.
+#[derive(Debug, thiserror::Error)]
+#[error("SEGBENCH_SIMD={value:?} is not a SIMD level: accepted values are {accepted} (or unset: use what the CPU has)")]
+pub struct UnknownLevel {
+    /// The variable's value.
+    pub value: String,
+    /// The accepted values, comma-separated.
+    pub accepted: &'static str,
+}
+
+impl Level {
+    /// The `SEGBENCH_SIMD` spellings, in [`Level`] order.
+    pub const NAMES: &'static str = "portable, avx2, avx512";
+
+    /// Parses a `SEGBENCH_SIMD` value.
+    pub fn parse(value: &str) -> Result<Level, UnknownLevel> {
+        match value {
+            "portable" => Ok(Level::Portable),
+            "avx2" => Ok(Level::Avx2),
+            "avx512" => Ok(Level::Avx512),
+            other => Err(UnknownLevel {
+                value: other.to_string(),
+                accepted: Level::NAMES,
+            }),
+        }
+    }
+}
+
+/// Checks `SEGBENCH_SIMD` (unset is fine); binaries call this before any compute so that a
+/// misspelt value is refused instead of silently ignored.
+pub fn check_env() -> Result<(), UnknownLevel> {
+    match std::env::var("SEGBENCH_SIMD") {
+        Ok(v) if !v.is_empty() => Level::parse(&v).map(|_| ()),
+        _ => Ok(()),
+    }
+}
+
+/// The level the kernels run at: what the CPU has ([`detected`]), lowered by
+/// `SEGBENCH_SIMD` (a level above the CPU's is capped at it; an unknown value, which
+/// [`check_env`] refuses in the binaries, counts as unset). Decided once per process.
+pub fn level() -> Level {
+    use std::sync::OnceLock;
+    static CHOSEN: OnceLock<Level> = OnceLock::new();
+    *CHOSEN.get_or_init(|| {
+        let asked = std::env::var("SEGBENCH_SIMD")
+            .ok()
+            .and_then(|v| Level::parse(&v).ok());
+        asked.map_or(detected(), |a| a.min(detected()))
+    })
+}
+
+/// The element-wise builds' switch: 0 not decided yet, 1 AVX2, 2 portable. Kept apart from
+/// [`level`] so that the tests can flip it ([`force_portable`]) while other test threads run:
+/// the element-wise builds give the same bits, the small-row product's builds do not.
 static CHOICE: AtomicU8 = AtomicU8::new(0);
 
-/// Whether the AVX2 builds run: the CPU has AVX2 and `SEGBENCH_SIMD` is not `portable`.
+/// Whether the AVX2 builds of the element-wise and attention kernels run: the level is
+/// AVX2 or above.
 #[inline]
 pub fn avx2_enabled() -> bool {
     match CHOICE.load(Ordering::Relaxed) {
         1 => true,
         2 => false,
         _ => {
-            let on = detect() && std::env::var("SEGBENCH_SIMD").as_deref() != Ok("portable");
+            let on = level() >= Level::Avx2;
             CHOICE.store(if on { 1 } else { 2 }, Ordering::Relaxed);
             on
         }
     }
 }
 
+/// The widest level this CPU supports.
 #[cfg(target_arch = "x86_64")]
-fn detect() -> bool {
-    std::is_x86_feature_detected!("avx2")
+pub fn detected() -> Level {
+    use std::sync::OnceLock;
+    static DETECTED: OnceLock<Level> = OnceLock::new();
+    *DETECTED.get_or_init(|| {
+        if std::is_x86_feature_detected!("avx512f") {
+            Level::Avx512
+        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            Level::Avx2
+        } else {
+            Level::Portable
+        }
+    })
 }
 
+/// The widest level this CPU supports.
 #[cfg(not(target_arch = "x86_64"))]
-fn detect() -> bool {
-    false
+pub fn detected() -> Level {
+    Level::Portable
 }
 
 /// Forces the portable builds on (`true`) or back to detection (`false`); for tests that
@@ -179,7 +259,7 @@ mod tests {
 
     #[test]
     fn the_avx2_and_portable_builds_give_the_same_bits() {
-        if !detect() {
+        if detected() < Level::Avx2 {
             eprintln!("no AVX2 on this CPU: only the portable build exists, nothing to compare");
             return;
         }
@@ -197,7 +277,7 @@ mod tests {
         force_portable(true);
         let portable = run_kernels(&x, &w, &b);
         force_portable(false);
-        assert!(avx2_enabled() || std::env::var("SEGBENCH_SIMD").as_deref() == Ok("portable"));
+        assert!(avx2_enabled() || level() == Level::Portable);
         let avx2 = run_kernels(&x, &w, &b);
         assert_eq!(portable.len(), avx2.len());
         for (i, (p, a)) in portable.iter().zip(&avx2).enumerate() {

@@ -107,7 +107,7 @@ impl TransformerConfig {
 
     /// Checks the hyperparameters.
     pub fn validate(&self) -> Result<()> {
-        if self.n_emb < 4 || self.n_emb % 2 != 0 {
+        if self.n_emb < 4 || !self.n_emb.is_multiple_of(2) {
             return Err(EngineError::invalid(
                 "transformer.n_emb",
                 self.n_emb,
