@@ -1,10 +1,10 @@
-//! AVX2 builds of the element-wise and attention kernels, chosen at run time.
+//! AVX2 and AVX-512 builds of the element-wise and attention kernels, chosen at run time.
 //!
 //! segbench compiles for the baseline x86-64 target (SSE2, 4 f32 lanes), so the loops the
 //! compiler vectorises in [`crate::nets::fused`] and [`crate::nets::attention`] ran at half
 //! the width of every CPU we run on (gemm dispatches its own AVX2 kernels; our code did
-//! not). `avx2_dispatch!` compiles one kernel body twice, for the baseline and with AVX2
-//! enabled, and picks the AVX2 build when the CPU reports the feature. The two builds give
+//! not). `avx2_dispatch!` compiles one kernel body three times, for the baseline, with AVX2
+//! and with AVX-512F / VL enabled, and picks the widest the CPU reports. The builds give
 //! bit-identical results: the bodies contain no fused multiply-adds (Rust never contracts
 //! `a * b + c`), every vectorised loop is element-wise, and sums keep their sequential
 //! order; the kernels' tests check that on the same inputs. [`Level`] is the process's
@@ -77,24 +77,36 @@ pub fn level() -> Level {
     })
 }
 
-/// The element-wise builds' switch: 0 not decided yet, 1 AVX2, 2 portable. Kept apart from
-/// [`level`] so that the tests can flip it ([`force_portable`]) while other test threads run:
-/// the element-wise builds give the same bits, the small-row product's builds do not.
+/// The element-wise builds' switch: 0 not decided yet, else 1 + the [`Level`] they run at.
+/// Kept apart from [`level`] so that the tests can flip it ([`force_level`]) while other test
+/// threads run: the element-wise builds give the same bits, the small-row product's do not.
 static CHOICE: AtomicU8 = AtomicU8::new(0);
 
-/// Whether the AVX2 builds of the element-wise and attention kernels run: the level is
-/// AVX2 or above.
-#[inline]
-pub fn avx2_enabled() -> bool {
+fn elementwise_level() -> Level {
     match CHOICE.load(Ordering::Relaxed) {
-        1 => true,
-        2 => false,
+        1 => Level::Portable,
+        2 => Level::Avx2,
+        3 => Level::Avx512,
         _ => {
-            let on = level() >= Level::Avx2;
-            CHOICE.store(if on { 1 } else { 2 }, Ordering::Relaxed);
-            on
+            let l = level();
+            CHOICE.store(1 + l as u8, Ordering::Relaxed);
+            l
         }
     }
+}
+
+/// Whether the AVX2 (or wider) builds of the element-wise and attention kernels run.
+#[inline]
+pub fn avx2_enabled() -> bool {
+    elementwise_level() >= Level::Avx2
+}
+
+/// Whether the AVX-512 builds of the element-wise and attention kernels run: the same
+/// bodies as the AVX2 builds compiled with AVX-512F / VL, so element-wise loops get 16 lanes
+/// (the 8-partial-sum reductions keep their order and their bits).
+#[inline]
+pub fn avx512_enabled() -> bool {
+    elementwise_level() == Level::Avx512
 }
 
 /// The widest level this CPU supports.
@@ -119,16 +131,19 @@ pub fn detected() -> Level {
     Level::Portable
 }
 
-/// Forces the portable builds on (`true`) or back to detection (`false`); for tests that
-/// compare the two builds. Results are bit-identical either way, so other threads running
-/// kernels meanwhile are unaffected.
+/// Forces the element-wise builds to `Some(level)` (capped at the CPU's) or back to the
+/// process's choice (`None`); for tests that compare the builds. Results are bit-identical
+/// at every level, so other threads running kernels meanwhile are unaffected.
 #[cfg(test)]
-pub fn force_portable(on: bool) {
-    CHOICE.store(if on { 2 } else { 0 }, Ordering::Relaxed);
+pub fn force_level(level: Option<Level>) {
+    CHOICE.store(
+        level.map_or(0, |l| 1 + l.min(detected()) as u8),
+        Ordering::Relaxed,
+    );
 }
 
-/// `fn NAME(args) -> RET { BODY }` compiled twice, for the baseline target and with AVX2,
-/// dispatched by [`avx2_enabled`]. Helpers the body calls must be `#[inline(always)]` to be
+/// `fn NAME(args) -> RET { BODY }` compiled three times, for the baseline target, with AVX2
+/// and with AVX-512, dispatched by [`avx512_enabled`] / [`avx2_enabled`]. Helpers the body calls must be `#[inline(always)]` to be
 /// compiled into the AVX2 build.
 macro_rules! avx2_dispatch {
     ($(#[$meta:meta])* $vis:vis fn $name:ident $(<$g:ident: $bound:path>)? ($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
@@ -141,6 +156,14 @@ macro_rules! avx2_dispatch {
                 #[target_feature(enable = "avx2")]
                 unsafe fn avx2 $(<$g: $bound>)? ($($arg: $ty),*) -> $ret {
                     body $(::<$g>)? ($($arg),*)
+                }
+                #[target_feature(enable = "avx512f,avx512vl,avx2")]
+                unsafe fn avx512 $(<$g: $bound>)? ($($arg: $ty),*) -> $ret {
+                    body $(::<$g>)? ($($arg),*)
+                }
+                if $crate::nets::simd::avx512_enabled() {
+                    // SAFETY: `avx512_enabled` checked that this CPU supports AVX-512F.
+                    return unsafe { avx512 $(::<$g>)? ($($arg),*) };
                 }
                 if $crate::nets::simd::avx2_enabled() {
                     // SAFETY: `avx2_enabled` checked that this CPU supports AVX2.
@@ -258,11 +281,7 @@ mod tests {
     }
 
     #[test]
-    fn the_avx2_and_portable_builds_give_the_same_bits() {
-        if detected() < Level::Avx2 {
-            eprintln!("no AVX2 on this CPU: only the portable build exists, nothing to compare");
-            return;
-        }
+    fn every_build_gives_the_portable_builds_bits() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let dev = Device::Cpu;
         let var = |rng: &mut ChaCha8Rng, dims: &[usize]| {
@@ -274,14 +293,27 @@ mod tests {
             var(&mut rng, &[32]),
             var(&mut rng, &[32]),
         );
-        force_portable(true);
+        force_level(Some(Level::Portable));
         let portable = run_kernels(&x, &w, &b);
-        force_portable(false);
-        assert!(avx2_enabled() || level() == Level::Portable);
-        let avx2 = run_kernels(&x, &w, &b);
-        assert_eq!(portable.len(), avx2.len());
-        for (i, (p, a)) in portable.iter().zip(&avx2).enumerate() {
-            assert!(p == a, "output {i} differs between the builds");
+        let mut compared = 0;
+        for l in [Level::Avx2, Level::Avx512] {
+            if l > detected() {
+                eprintln!("no {l:?} on this CPU: that build is not compared");
+                continue;
+            }
+            force_level(Some(l));
+            assert_eq!(elementwise_level(), l);
+            let wide = run_kernels(&x, &w, &b);
+            assert_eq!(portable.len(), wide.len());
+            for (i, (p, a)) in portable.iter().zip(&wide).enumerate() {
+                assert!(
+                    p == a,
+                    "output {i} differs between the portable and {l:?} builds"
+                );
+            }
+            compared += 1;
         }
+        force_level(None);
+        eprintln!("compared {compared} SIMD build(s) with the portable one");
     }
 }
