@@ -9,8 +9,8 @@
 //! `a * b + c`), every vectorised loop is element-wise, and sums keep their sequential
 //! order; the kernels' tests check that on the same inputs. [`Level`] is the process's
 //! choice: what the CPU has, lowered by `SEGBENCH_SIMD` (`portable` forces the baseline
-//! builds, for debugging and for comparing; `avx2` keeps the small-row product
-//! (`nets/skinny.rs`), the one kernel with an AVX-512 build, on AVX2).
+//! builds, for debugging and for comparing; `avx2` caps every kernel at AVX2, which changes
+//! bits only in the small-row product, `nets/skinny.rs`, whose builds sum differently).
 
 use std::sync::atomic::{AtomicU8, Ordering};
 
