@@ -15,12 +15,17 @@
 //! is in; the two builds differ from each other at float-rounding level (16 partial sums
 //! against 8). Used only where the row count is small; everything else stays on `gemm`.
 
-/// Row counts up to this use the kernel: above it `gemm`'s packing pays for itself (at 100
-/// rows, ACT's paper-size decoder, `gemm` was faster; at 50 the kernel still wins).
+/// Row counts up to this use the AVX2 build: above it `gemm`'s packing pays for itself (at
+/// 100 rows, ACT's paper-size decoder, `gemm` was faster; at 50 the kernel still wins).
 pub const MAX_ROWS: usize = 64;
 
+/// Row counts up to this use the AVX-512 build: ACT's paper-size forward pass at batch 1
+/// (100-row decoder) took 84 ms with it against 106-110 ms on `gemm` (AMD EPYC, AVX-512).
+pub const MAX_ROWS_AVX512: usize = 128;
+
 /// Adds `x W^T` to `out` (`rows x n`, row-major, already holding the bias) when the kernel
-/// applies (`rows <= MAX_ROWS`, a SIMD build for this CPU); returns whether it did.
+/// applies (a SIMD build for this CPU and at most [`MAX_ROWS`] rows, [`MAX_ROWS_AVX512`]
+/// with AVX-512); returns whether it did.
 ///
 /// `x` is `rows x k` and `w` is `n x k`, both row-major.
 pub fn linear_rows(x: &[f32], w: &[f32], out: &mut [f32], rows: usize, n: usize, k: usize) -> bool {
@@ -39,7 +44,12 @@ fn linear_rows_at(
     k: usize,
 ) -> bool {
     use crate::nets::simd::Level;
-    if rows == 0 || rows > MAX_ROWS || k == 0 || level > crate::nets::simd::detected() {
+    let max_rows = if level == Level::Avx512 {
+        MAX_ROWS_AVX512
+    } else {
+        MAX_ROWS
+    };
+    if rows == 0 || rows > max_rows || k == 0 || level > crate::nets::simd::detected() {
         return false;
     }
     assert!(
@@ -417,6 +427,7 @@ mod tests {
             (50, 13, 11),
             (9, 17, 47),
             (5, 7, 16),
+            (100, 9, 40),
         ] {
             let x: Vec<f32> = (0..rows * k).map(|_| next()).collect();
             let w: Vec<f32> = (0..n * k).map(|_| next()).collect();
@@ -424,6 +435,9 @@ mod tests {
             let want = reference(&x, &w, &b, rows, n, k);
             let mut per_level = Vec::new();
             for &level in &levels {
+                if level == Level::Avx2 && rows > MAX_ROWS {
+                    continue; // gemm's rows
+                }
                 let mut out: Vec<f32> = (0..rows).flat_map(|_| b.iter().copied()).collect();
                 assert!(linear_rows_at(level, &x, &w, &mut out, rows, n, k));
                 for (i, (a, e)) in out.iter().zip(&want).enumerate() {
@@ -448,11 +462,14 @@ mod tests {
                 }
             }
         }
-        let mut out = vec![0f32; 65];
-        assert!(
-            !linear_rows(&[0.0; 65], &[0.0], &mut out, 65, 1, 1),
-            "too many rows"
-        );
+        let mut out = vec![0f32; MAX_ROWS_AVX512 + 1];
+        for (level, max) in [(Level::Avx2, MAX_ROWS), (Level::Avx512, MAX_ROWS_AVX512)] {
+            let x = vec![0f32; max + 1];
+            assert!(
+                !linear_rows_at(level, &x, &[0.0], &mut out, max + 1, 1, 1),
+                "too many rows for {level:?}"
+            );
+        }
         assert!(
             !linear_rows_at(Level::Portable, &[1.0], &[1.0], &mut out, 1, 1, 1),
             "the portable build leaves products to gemm"
