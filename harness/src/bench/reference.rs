@@ -18,10 +18,6 @@ use super::policies::{CaseBench, LatencyStats, PolicyBench, PolicyBenchConfig};
 use crate::atomic::write_json_atomic;
 use crate::error::HarnessError;
 
-/// Target of the latency ratio (segbench / PyTorch) at batch 1.
-pub const LATENCY_TARGET: f64 = 0.5;
-/// Target of the training-throughput ratio (segbench / PyTorch).
-pub const TRAIN_TARGET: f64 = 1.0;
 /// The script, relative to the repository root.
 pub const SCRIPT: &str = "scripts/torch_reference.py";
 /// How to install PyTorch into the venv (printed whenever it is missing).
@@ -290,44 +286,6 @@ pub fn compare(bench: &PolicyBench, torch: &TorchResults) -> Comparison {
         cases,
         warnings,
     }
-}
-
-/// One target check: what, the measured ratio, and whether it is met.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TargetCheck {
-    /// Row description.
-    pub what: String,
-    /// Measured ratio (segbench / PyTorch).
-    pub ratio: f64,
-    /// The target, as text (`<= 0.5`, `>= 1`).
-    pub target: String,
-    /// Whether it is met.
-    pub met: bool,
-}
-
-/// The targets: latency ratio <= 0.5 at batch 1, training ratio >= 1.
-pub fn targets(c: &Comparison) -> Vec<TargetCheck> {
-    let mut out = Vec::new();
-    for case in &c.cases {
-        if let Some(t) = &case.train {
-            out.push(TargetCheck {
-                what: format!("{} training samples/s", case.id),
-                ratio: t.ratio,
-                target: format!(">= {TRAIN_TARGET}"),
-                met: t.ratio >= TRAIN_TARGET,
-            });
-        }
-        for r in case.inference.iter().filter(|r| r.batch == 1) {
-            out.push(TargetCheck {
-                what: format!("{} {} latency at batch 1", case.id, r.variant),
-                ratio: r.ratio,
-                target: format!("<= {LATENCY_TARGET}"),
-                met: r.ratio <= LATENCY_TARGET,
-            });
-        }
-    }
-    out
 }
 
 /// How the reference is used.

@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use super::envs::EnvBench;
 use super::policies::{LatencyStats, PolicyBench};
-use super::reference::{targets, Comparison, LATENCY_TARGET, TRAIN_TARGET};
+use super::reference::Comparison;
+use super::targets::{format_value, targets, train_target, LATENCY_TARGET};
 use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::HarnessError;
 
@@ -35,6 +36,11 @@ pub struct MachineInfo {
     pub load_end: String,
     /// `MIMALLOC_PURGE_DELAY` (`-1` keeps freed memory; the default re-faults it).
     pub mimalloc_purge_delay: Option<String>,
+    /// The kernels' SIMD level and the CPU's widest (`nets::simd`): AVX-512 and AVX2 CPUs
+    /// run different product kernels, so their numbers are not comparable. Empty in reports
+    /// written before it was recorded.
+    #[serde(default)]
+    pub simd: String,
     /// `git describe --always --dirty` of the working tree, if any.
     pub commit: Option<String>,
     /// UTC time of the run start.
@@ -61,6 +67,15 @@ impl MachineInfo {
             load_start: load_average(),
             load_end: String::new(),
             mimalloc_purge_delay: std::env::var("MIMALLOC_PURGE_DELAY").ok(),
+            simd: {
+                use segbench_policies::nets::simd;
+                format!(
+                    "{:?} (CPU has {:?}; SEGBENCH_SIMD {})",
+                    simd::level(),
+                    simd::detected(),
+                    std::env::var("SEGBENCH_SIMD").unwrap_or_else(|_| "unset".into())
+                )
+            },
             commit: command_output("git", &["describe", "--always", "--dirty"]),
             date: command_output("date", &["-u", "+%Y-%m-%d %H:%M UTC"])
                 .unwrap_or_else(|| "unknown".into()),
@@ -168,6 +183,9 @@ pub fn render_markdown(r: &BenchReport) -> String {
         "| MIMALLOC_PURGE_DELAY | {} |",
         m.mimalloc_purge_delay.as_deref().unwrap_or("unset")
     );
+    if !m.simd.is_empty() {
+        let _ = writeln!(s, "| SIMD level of the kernels | {} |", m.simd);
+    }
     let _ = writeln!(
         s,
         "| commit | {} |",
@@ -229,7 +247,9 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
     let _ = writeln!(s, "### Training throughput\n");
     let _ = writeln!(
         s,
-        "samples/s = timed steps x batch / seconds. Target: ratio >= {TRAIN_TARGET}.\n"
+        "samples/s = timed steps x batch / seconds. Target: ratio >= {} at quick size, >= {} at paper size.\n",
+        train_target("quick"),
+        train_target("paper")
     );
     let _ = writeln!(
         s,
@@ -255,7 +275,10 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
             f(k.train.step.p50_ms),
             f(k.train.samples_per_s),
             opt(t.map(|t| t.torch_samples_per_s)),
-            ratio_cell(t.map(|t| t.ratio), t.map(|t| t.ratio >= TRAIN_TARGET)),
+            ratio_cell(
+                t.map(|t| t.ratio),
+                t.map(|t| t.ratio >= train_target(&k.size)),
+            ),
             ratio_cell(t.map(|t| t.cpu_ratio), None),
         );
     }
@@ -389,30 +412,28 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
         })
         .collect();
     let _ = writeln!(s, "\n### Targets\n");
-    match cmp {
-        None => {
-            let _ = writeln!(s, "No PyTorch reference in this run, so no ratios.");
-        }
-        Some(c) => {
-            let checks = targets(c);
-            let missed: Vec<_> = checks.iter().filter(|t| !t.met).collect();
-            let _ = writeln!(
-                s,
-                "{} of {} target checks met.",
-                checks.len() - missed.len(),
-                checks.len()
-            );
-            for t in missed {
-                let _ = writeln!(
-                    s,
-                    "- missed: {} ratio {:.2} (target {})",
-                    t.what, t.ratio, t.target
-                );
-            }
-            for w in &c.warnings {
-                let _ = writeln!(s, "- warning: {w}");
-            }
-        }
+    let checks = targets(p, cmp);
+    let missed: Vec<_> = checks.iter().filter(|t| !t.met).collect();
+    let _ = writeln!(
+        s,
+        "{} of {} target checks met.",
+        checks.len() - missed.len(),
+        checks.len()
+    );
+    if cmp.is_none() {
+        let _ = writeln!(s, "No PyTorch reference in this run, so no ratio checks.");
+    }
+    for t in missed {
+        let _ = writeln!(
+            s,
+            "- missed: {} {} (target {})",
+            t.what,
+            format_value(t),
+            t.target
+        );
+    }
+    for w in cmp.map_or(&[][..], |c| &c.warnings[..]) {
+        let _ = writeln!(s, "- warning: {w}");
     }
     for w in not_inverted {
         let _ = writeln!(
@@ -450,9 +471,11 @@ fn arithmetic_table(s: &mut String, p: &PolicyBench) {
          attention's two products, `4 B H T S d_h`; element-wise work, a few percent, is not \
          counted) per full-batch prediction, the achieved rate over those calls (wall time of \
          the whole `act` call), and that rate against the single-thread sgemm peak measured at \
-         the start of this run ({}, {n} x {n} f32 through the same gemm kernels).\n",
+         the start of this run ({}, {n} x {n} f32 through the same gemm kernels). Target: \
+         >= {share:.0}% for SegDiff, DP and ACT at paper size and batch 1.\n",
         peak.map_or("not measured".to_string(), |g| format!("{g:.1} GFLOP/s")),
-        n = super::peak::SGEMM_N
+        n = super::peak::SGEMM_N,
+        share = 100.0 * super::targets::PEAK_SHARE_TARGET
     );
     let _ = writeln!(
         s,

@@ -1,7 +1,7 @@
 //! `segbench bench`: argument handling and orchestration around the measurements of
 //! [`crate::bench`] (environments, policies, the PyTorch reference, the report).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use segbench_envs::registry::Backend;
 
@@ -86,6 +86,11 @@ pub struct BenchArgs {
     /// Write bench.md and bench.json here (e.g. results/reference); always printed.
     #[arg(long)]
     pub out_dir: Option<PathBuf>,
+    /// Measure nothing: re-render this saved bench.json (the numbers of the run that wrote
+    /// it; the targets checked by this build's rules) and print it, or write it to
+    /// `--out-dir`. The measurement options must be left at their defaults.
+    #[arg(long, value_name = "BENCH_JSON")]
+    pub render: Option<PathBuf>,
 }
 
 impl BenchArgs {
@@ -128,6 +133,9 @@ fn command_string() -> String {
 /// Fails after writing when an environment could not be benchmarked, or when `--torch
 /// require` could not run the reference.
 pub fn run(args: &BenchArgs, threads: usize) -> Result<(), HarnessError> {
+    if let Some(saved) = &args.render {
+        return render_saved(args, saved);
+    }
     let (do_envs, do_policies) = match args.what.as_str() {
         "envs" => (true, false),
         "policies" => (false, true),
@@ -281,6 +289,42 @@ pub fn run(args: &BenchArgs, threads: usize) -> Result<(), HarnessError> {
                 .join("; "),
             accepted: "every task benchmarked".into(),
         });
+    }
+    Ok(())
+}
+
+/// `--render`: the saved report re-rendered, nothing measured.
+fn render_saved(args: &BenchArgs, saved: &Path) -> Result<(), HarnessError> {
+    if args.what != "all" || args.torch_json.is_some() || !args.env_tasks.is_empty() {
+        return Err(HarnessError::Invalid {
+            what: "`bench --render` with measurement options".into(),
+            value: format!(
+                "WHAT {:?}{}{}",
+                args.what,
+                if args.torch_json.is_some() {
+                    ", --torch-json"
+                } else {
+                    ""
+                },
+                if args.env_tasks.is_empty() {
+                    ""
+                } else {
+                    ", --env-tasks"
+                }
+            ),
+            accepted: "`--render FILE` alone, optionally with `--out-dir`".into(),
+        });
+    }
+    let report: BenchReport = crate::results::read_result(saved)?;
+    println!("{}", render_markdown(&report));
+    if let Some(dir) = &args.out_dir {
+        let (md, json) = write_report(dir, &report)?;
+        eprintln!(
+            "bench: re-rendered {} into {} and {}",
+            saved.display(),
+            md.display(),
+            json.display()
+        );
     }
     Ok(())
 }

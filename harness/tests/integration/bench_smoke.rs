@@ -6,8 +6,9 @@
 use std::sync::OnceLock;
 
 use segbench::bench::policies::{bench_policies, variants, PolicyBench, PolicyBenchConfig};
-use segbench::bench::reference::{compare, targets, torch_spec, TorchResults};
+use segbench::bench::reference::{compare, torch_spec, TorchResults};
 use segbench::bench::report::{render_markdown, BenchReport, MachineInfo, TorchStatus};
+use segbench::bench::targets::{targets, PEAK_SHARE_TARGET};
 
 fn tiny() -> PolicyBenchConfig {
     PolicyBenchConfig {
@@ -263,15 +264,68 @@ fn ratios_come_from_the_given_results() {
             assert!((i.cpu_ratio - p.cpu_mean_ms / (lat / 2.0)).abs() <= 1e-9 * i.cpu_ratio.abs());
         }
     }
-    let t = targets(&c);
-    assert_eq!(t.len(), 4 + 6, "4 training checks + 6 batch-1 latency rows");
-    let missed: Vec<&str> = t
+    let t = targets(b, Some(&c));
+    let batched: Vec<_> = b
+        .cases
+        .iter()
+        .filter_map(|k| k.batched_eval.as_ref().map(|e| (k, e)))
+        .collect();
+    assert!(!batched.is_empty());
+    assert_eq!(
+        t.len(),
+        4 + 6 + batched.len(),
+        "4 training checks + 6 batch-1 latency rows + one batched-evaluation check per policy"
+    );
+    let (ratios, evals) = t.split_at(10);
+    let missed: Vec<&str> = ratios
         .iter()
         .filter(|t| !t.met)
         .map(|t| t.what.as_str())
         .collect();
     assert_eq!(missed.len(), 4, "{missed:?}");
     assert!(missed.iter().all(|m| m.contains("training")), "{missed:?}");
+    // Quick size: the training target is 1.5x.
+    assert!(ratios[0].target == ">= 1.5", "{:?}", ratios[0]);
+    for (check, (k, e)) in evals.iter().zip(&batched) {
+        assert!(check.what.starts_with(&k.id), "{check:?}");
+        assert_eq!(check.value, e.speedup);
+        assert_eq!(check.met, e.speedup >= 5.0);
+    }
+    // No PyTorch: the checks that need none remain, and no run here has paper-size rows.
+    assert_eq!(targets(b, None).len(), batched.len());
+}
+
+#[test]
+fn paper_size_batch_1_rows_are_checked_against_the_runs_sgemm_peak() {
+    let mut b = bench().clone();
+    let dp = b.cases.iter_mut().find(|k| k.policy == "dp").unwrap();
+    dp.size = "paper".into();
+    let rates: Vec<f64> = dp
+        .inference
+        .iter()
+        .filter(|r| r.batch == 1)
+        .filter_map(|r| r.gflops)
+        .collect();
+    assert!(!rates.is_empty(), "the DP rows record their GFLOP/s");
+    // A peak that puts the first row above the target and the others where they fall.
+    let peak = rates[0] / (PEAK_SHARE_TARGET + 0.05);
+    b.sgemm_peak_gflops = Some(peak);
+    let shares: Vec<_> = targets(&b, None)
+        .into_iter()
+        .filter(|t| t.what.contains("sgemm peak"))
+        .collect();
+    assert_eq!(shares.len(), rates.len());
+    for (s, r) in shares.iter().zip(&rates) {
+        assert!(s.what.starts_with("dp/quick"), "{s:?}");
+        assert!((s.value - r / peak).abs() < 1e-12);
+        assert_eq!(s.met, r / peak >= PEAK_SHARE_TARGET);
+    }
+    assert!(shares[0].met);
+    // ACT / SegDiff stay at quick size here: no checks for them, nor for CoA ever.
+    b.sgemm_peak_gflops = None;
+    assert!(targets(&b, None)
+        .iter()
+        .all(|t| !t.what.contains("sgemm peak")));
 }
 
 #[test]
@@ -393,4 +447,60 @@ fn bad_settings_name_the_value() {
     let mut c = tiny();
     c.batches = vec![0];
     assert!(c.validate().unwrap_err().to_string().contains("[0]"));
+}
+
+#[test]
+fn a_saved_report_re_renders_to_the_same_markdown_without_measuring() {
+    use clap::Parser;
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: segbench::cmd::bench::BenchArgs,
+    }
+    let report = BenchReport {
+        command: "segbench bench policies --sizes quick".into(),
+        machine: MachineInfo::probe(1),
+        envs: None,
+        env_failures: Vec::new(),
+        policies: Some(bench().clone()),
+        torch: TorchStatus {
+            note: "not run".into(),
+            results: None,
+            comparison: None,
+        },
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (saved, out) = (dir.path().join("saved"), dir.path().join("out"));
+    std::fs::create_dir_all(&saved).unwrap();
+    segbench::bench::report::write_report(&saved, &report).unwrap();
+    let json = saved.join("bench.json");
+    let args = Cli::parse_from([
+        "bench".as_ref(),
+        "--render".as_ref(),
+        json.as_os_str(),
+        "--out-dir".as_ref(),
+        out.as_os_str(),
+    ]);
+    segbench::cmd::bench::run(&args.args, 1).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(out.join("bench.md")).unwrap(),
+        render_markdown(&report)
+    );
+    // Measurement options beside --render are refused before anything is written.
+    let bad = Cli::parse_from([
+        "bench".as_ref(),
+        "policies".as_ref(),
+        "--render".as_ref(),
+        json.as_os_str(),
+        "--out-dir".as_ref(),
+        dir.path().join("bad").as_os_str(),
+    ]);
+    let err = segbench::cmd::bench::run(&bad.args, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("--render") && err.contains("policies"),
+        "{err}"
+    );
+    assert!(!dir.path().join("bad").exists());
 }
