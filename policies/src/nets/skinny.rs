@@ -14,6 +14,12 @@
 //! `k` and the build, not on the other rows, so a row's result does not depend on the batch it
 //! is in; the two builds differ from each other at float-rounding level (16 partial sums
 //! against 8). Used only where the row count is small; everything else stays on `gemm`.
+//!
+//! The paper-size networks' weights (36 MB for SegDiff / DP) do not fit in cache, so at
+//! batch 1 every forward pass streams them from memory; each build prefetches the next
+//! block of weight rows while its second block of `x` rows computes on the current one, so
+//! the streaming overlaps the arithmetic (DP's paper-size DDIM loop at batch 1: 205 -> 150
+//! ms with AVX-512, 313 -> 203 ms with AVX2, AMD EPYC). Prefetching changes no result.
 
 /// Row counts up to this use the AVX2 build: above it `gemm`'s packing pays for itself (at
 /// 100 rows, ACT's paper-size decoder, `gemm` was faster; at 50 the kernel still wins).
@@ -103,11 +109,24 @@ mod avx512 {
         n: usize,
         k: usize,
         tail: __mmask16,
+        prefetch: bool,
     ) {
         let mut acc = [[_mm512_setzero_ps(); JB]; RB];
         let full = k / 16 * 16;
         let mut kk = 0;
+        // The next block of weight rows, fetched while this one computes (it lies right
+        // after this block's rows: `w` is row-major).
+        let next = w.add((j0 + JB) * k);
+        let next_len = n.saturating_sub(j0 + JB).min(J) * k;
         while kk < full {
+            if prefetch {
+                for j in 0..J {
+                    let off = j * k + kk;
+                    if off < next_len {
+                        _mm_prefetch::<_MM_HINT_T0>(next.add(off) as *const i8);
+                    }
+                }
+            }
             let mut wv = [_mm512_setzero_ps(); JB];
             for (j, v) in wv.iter_mut().enumerate() {
                 *v = _mm512_loadu_ps(w.add((j0 + j) * k + kk));
@@ -230,15 +249,18 @@ mod avx512 {
         let (x, w, o) = (x.as_ptr(), w.as_ptr(), out.as_mut_ptr());
         macro_rules! rows_of {
             ($jb:literal, $j0:expr) => {{
+                // The next weight block is prefetched during the second row block (the
+                // first waits on this block's weights), or the first when there is one.
+                let pf_at = if rows > R { R } else { 0 };
                 let mut r0 = 0;
                 while r0 + R <= rows {
-                    block::<R, $jb>(x, w, o, r0, $j0, n, k, tail);
+                    block::<R, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at);
                     r0 += R;
                 }
                 match rows - r0 {
-                    1 => block::<1, $jb>(x, w, o, r0, $j0, n, k, tail),
-                    2 => block::<2, $jb>(x, w, o, r0, $j0, n, k, tail),
-                    3 => block::<3, $jb>(x, w, o, r0, $j0, n, k, tail),
+                    1 => block::<1, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at),
+                    2 => block::<2, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at),
+                    3 => block::<3, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at),
                     _ => {}
                 }
             }};
@@ -295,11 +317,24 @@ mod avx2 {
         n: usize,
         k: usize,
         tail: __m256i,
+        prefetch: bool,
     ) {
         let mut acc = [[_mm256_setzero_ps(); JB]; RB];
         let full = k / 8 * 8;
         let mut kk = 0;
+        // The next block of weight rows, fetched while this one computes (one cache line of
+        // each row every second step: 16 floats).
+        let next = w.add((j0 + JB) * k);
+        let next_len = n.saturating_sub(j0 + JB).min(J) * k;
         while kk < full {
+            if prefetch && kk % 16 == 0 {
+                for j in 0..J {
+                    let off = j * k + kk;
+                    if off < next_len {
+                        _mm_prefetch::<_MM_HINT_T0>(next.add(off) as *const i8);
+                    }
+                }
+            }
             let mut wv = [_mm256_setzero_ps(); JB];
             for (j, v) in wv.iter_mut().enumerate() {
                 *v = _mm256_loadu_ps(w.add((j0 + j) * k + kk));
@@ -360,15 +395,18 @@ mod avx2 {
         let (x, w, o) = (x.as_ptr(), w.as_ptr(), out.as_mut_ptr());
         macro_rules! rows_of {
             ($jb:literal, $j0:expr) => {{
+                // As in the AVX-512 build: the next weight block is prefetched during the
+                // second row block, or the first when there is one.
+                let pf_at = if rows > R { R } else { 0 };
                 let mut r0 = 0;
                 while r0 + R <= rows {
-                    block::<R, $jb>(x, w, o, r0, $j0, n, k, tail);
+                    block::<R, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at);
                     r0 += R;
                 }
                 match rows - r0 {
-                    1 => block::<1, $jb>(x, w, o, r0, $j0, n, k, tail),
-                    2 => block::<2, $jb>(x, w, o, r0, $j0, n, k, tail),
-                    3 => block::<3, $jb>(x, w, o, r0, $j0, n, k, tail),
+                    1 => block::<1, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at),
+                    2 => block::<2, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at),
+                    3 => block::<3, $jb>(x, w, o, r0, $j0, n, k, tail, r0 == pf_at),
                     _ => {}
                 }
             }};
