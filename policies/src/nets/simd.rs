@@ -21,8 +21,8 @@ pub enum Level {
     Portable,
     /// AVX2 + FMA builds (8 f32 lanes).
     Avx2,
-    /// AVX-512F builds where a kernel has one (16 f32 lanes; only the small-row product
-    /// today), AVX2 builds elsewhere.
+    /// AVX-512F / VL builds (16 f32 lanes): the small-row product and the element-wise
+    /// and attention kernels.
     Avx512,
 }
 
@@ -115,9 +115,14 @@ pub fn detected() -> Level {
     use std::sync::OnceLock;
     static DETECTED: OnceLock<Level> = OnceLock::new();
     *DETECTED.get_or_init(|| {
-        if std::is_x86_feature_detected!("avx512f") {
+        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        // The AVX-512 builds also enable VL and AVX2 (`avx2_dispatch!`): all must be present.
+        if avx2
+            && std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512vl")
+        {
             Level::Avx512
-        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        } else if avx2 {
             Level::Avx2
         } else {
             Level::Portable
