@@ -63,6 +63,10 @@ enum Cmd {
         /// Number of successful demos to keep.
         #[arg(long, default_value_t = 100)]
         episodes: usize,
+        /// First env seed (default 0, the training demos' start; e.g. 50000 for a
+        /// held-out set). Every seed tried stays below the evaluation seeds (100000+).
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
         /// Output HDF5 path (a new one: an existing file needs --force).
         #[arg(long)]
         out: PathBuf,
@@ -187,6 +191,40 @@ enum Cmd {
         a: PathBuf,
         /// Second evaluation (B).
         b: PathBuf,
+    },
+    /// Sampling fit of checkpoints on demonstrations: samples from fresh seeded noise under
+    /// demo observations against the policy's training targets (SegDiff: keypose and
+    /// trajectory errors in mm / degrees); a Markdown table, `--out` the typed reports.
+    Fit {
+        /// Checkpoints (weights files or training directories).
+        #[arg(required = true)]
+        checkpoints: Vec<PathBuf>,
+        /// Demo file of the checkpoints' task (default: each model's training demos, from
+        /// train_info.json beside its weights).
+        #[arg(long)]
+        demos: Option<PathBuf>,
+        /// Only the first N demos (default: all of `--demos`; the trained count otherwise).
+        #[arg(long)]
+        max_demos: Option<usize>,
+        /// Samples measured per checkpoint, evenly strided; 0 = every sample.
+        #[arg(long, default_value_t = 2048)]
+        samples: usize,
+        /// Denoising steps (default: the model's stored inference setting).
+        #[arg(long)]
+        sampling_steps: Option<usize>,
+        /// Noise seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Rows per network call (speed; each sample's noise is the same at any batch size,
+        /// so the results differ only by float rounding).
+        #[arg(long, default_value_t = 256)]
+        batch_size: usize,
+        /// Write the reports (JSON list) here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing `--out`.
+        #[arg(long)]
+        force: bool,
     },
     /// PNG plots of a sweep into DIR/plots (ablation curves, recon histograms, learning curves).
     Plot {
@@ -321,9 +359,10 @@ fn main() -> Result<()> {
         Cmd::Collect {
             task,
             episodes,
+            first_seed,
             out,
             force,
-        } => cmd::collect::run(&task, episodes, &out, force)?,
+        } => cmd::collect::run(&task, episodes, first_seed, &out, force)?,
         Cmd::Train {
             policy,
             task,
@@ -388,6 +427,29 @@ fn main() -> Result<()> {
             paper,
         } => cmd::table::run(&dir, timing, speed, &paired, paper.as_deref())?,
         Cmd::Paired { a, b } => cmd::paired::run_files(&a, &b)?,
+        Cmd::Fit {
+            checkpoints,
+            demos,
+            max_demos,
+            samples,
+            sampling_steps,
+            seed,
+            batch_size,
+            out,
+            force,
+        } => cmd::fit::run(cmd::fit::FitJob {
+            checkpoints,
+            demos,
+            max_demos,
+            request: segbench_policies::fit::FitRequest {
+                max_samples: samples,
+                sampling_steps,
+                seed,
+                batch_size,
+            },
+            out,
+            force,
+        })?,
         Cmd::Plot {
             dir,
             extra_x,

@@ -134,7 +134,16 @@ pub struct PolicyEntry {
     /// PyTorch reference spec of a checkpoint. `None`: the policy is benchmarked with its
     /// stored inference settings (one `default` variant) and no PyTorch reference.
     pub bench: Option<&'static BenchHooks>,
+    /// Optional sampling-fit probe (`segbench fit`, [`crate::fit`]): samples from fresh
+    /// noise under demonstration observations, compared with the targets. `None`: the
+    /// policy has none.
+    pub fit: Option<FitFn>,
 }
+
+/// Measures a checkpoint's sampling fit on demonstrations (built into samples under the
+/// checkpoint's own config).
+pub type FitFn =
+    fn(&Path, &Device, &[TrainEpisode], &crate::fit::FitRequest) -> Result<crate::fit::FitReport>;
 
 /// Checks `key=value` inference overrides on the default inference settings of a profile.
 pub type CheckOverridesFn = fn(&str, &[(String, String)]) -> Result<()>;
@@ -388,6 +397,7 @@ pub const fn entry<M: RegisteredModel>(about: &'static str) -> PolicyEntry {
         check_overrides: check_overrides_entry::<M>,
         check_layout: check_layout_entry::<M>,
         bench: None,
+        fit: None,
     }
 }
 
@@ -396,6 +406,14 @@ impl PolicyEntry {
     pub const fn with_bench(self, hooks: &'static BenchHooks) -> Self {
         PolicyEntry {
             bench: Some(hooks),
+            ..self
+        }
+    }
+
+    /// The same entry with a sampling-fit probe.
+    pub const fn with_fit(self, fit: FitFn) -> Self {
+        PolicyEntry {
+            fit: Some(fit),
             ..self
         }
     }

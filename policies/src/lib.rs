@@ -31,6 +31,7 @@ pub mod coa;
 pub mod codec;
 pub mod cond_model;
 pub mod dp;
+pub mod fit;
 pub mod registry;
 pub mod samples;
 pub mod segdiff;

@@ -28,6 +28,11 @@ pub fn policy_names() -> Vec<&'static str> {
     POLICIES.iter().map(|p| p.name).collect()
 }
 
+/// Every registered entry, in registry order.
+pub fn entries() -> &'static [PolicyEntry] {
+    POLICIES
+}
+
 /// Looks a policy up by name.
 pub fn lookup(name: &str) -> Result<&'static PolicyEntry> {
     POLICIES

@@ -1,6 +1,7 @@
 //! `segbench collect`: scripted-expert demonstrations into a robomimic-layout HDF5 file.
 //!
-//! Demo episode i is reset with env seed i (DESIGN.md "Seeds"); only successful episodes
+//! Demo episode i is reset with env seed i (DESIGN.md "Seeds"; `--first-seed S` starts at
+//! S instead, for a held-out demo set, always below the evaluation seeds' 100000); only successful episodes
 //! are kept, so seeds whose expert fails are skipped and the file records which seed each
 //! demo came from (`env_args.demo_seeds`; files before the robomimic metadata had it in
 //! `env_args.env_kwargs`). The file is written through a temporary
@@ -41,12 +42,27 @@ pub struct CollectReport {
     pub seeds: Vec<u64>,
 }
 
-/// Collects `episodes` successful expert demos of `task` into `out`.
+/// The first evaluation seed (`RolloutConfig::seed_base`'s floor): demo seeds stay below.
+pub const FIRST_EVAL_SEED: u64 = 100_000;
+
+/// Collects `episodes` successful expert demos of `task` into `out`, from seed 0.
 ///
 /// Gives up after `2 * episodes + 20` attempts (an expert that fails that often is broken).
 pub fn collect(
     task: &str,
     episodes: usize,
+    out: &Path,
+    show_progress: bool,
+) -> Result<CollectReport, HarnessError> {
+    collect_from(task, episodes, 0, out, show_progress)
+}
+
+/// [`collect`] with the first env seed `first_seed`: every seed it may try (up to
+/// `2 * episodes + 20` of them) must stay below [`FIRST_EVAL_SEED`].
+pub fn collect_from(
+    task: &str,
+    episodes: usize,
+    first_seed: u64,
     out: &Path,
     show_progress: bool,
 ) -> Result<CollectReport, HarnessError> {
@@ -57,9 +73,20 @@ pub fn collect(
             accepted: range(MAX_DEMOS),
         });
     }
+    let max_attempts = 2 * episodes + 20;
+    let last_allowed = FIRST_EVAL_SEED - max_attempts as u64;
+    if first_seed > last_allowed {
+        return Err(HarnessError::Invalid {
+            what: "--first-seed".into(),
+            value: first_seed.to_string(),
+            accepted: format!(
+                "0 ..= {last_allowed} (the {max_attempts} seeds {episodes} demos may try stay \
+                 below the evaluation seeds, {FIRST_EVAL_SEED} and up)"
+            ),
+        });
+    }
     let mut env = registry::make(task)?;
     let spec = env.spec().clone();
-    let max_attempts = 2 * episodes + 20;
     let bar = progress::bar(episodes as u64, &format!("collect {}", spec.id));
     if !show_progress {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -67,7 +94,7 @@ pub fn collect(
     let mut demos = Vec::with_capacity(episodes);
     let mut seeds = Vec::with_capacity(episodes);
     let mut attempts = 0usize;
-    let mut seed = 0u64;
+    let mut seed = first_seed;
     while demos.len() < episodes {
         if attempts >= max_attempts {
             return Err(HarnessError::Invalid {
@@ -129,12 +156,18 @@ pub fn collect(
     })
 }
 
-/// `segbench collect --task T --episodes N --out F [--force]`: refuses an existing `F`
-/// unless `force` (before any episode runs), collects with a progress bar and prints what
-/// it kept.
-pub fn run(task: &str, episodes: usize, out: &Path, force: bool) -> Result<(), HarnessError> {
+/// `segbench collect --task T --episodes N [--first-seed S] --out F [--force]`: refuses an
+/// existing `F` unless `force` (before any episode runs), collects with a progress bar and
+/// prints what it kept.
+pub fn run(
+    task: &str,
+    episodes: usize,
+    first_seed: u64,
+    out: &Path,
+    force: bool,
+) -> Result<(), HarnessError> {
     check_new_output(out, "--out", &[], force)?;
-    let report = collect(task, episodes, out, true)?;
+    let report = collect_from(task, episodes, first_seed, out, true)?;
     println!(
         "wrote {} demos ({} attempts, {} failed) of {} to {}",
         report.kept,
@@ -166,5 +199,27 @@ mod tests {
             );
         }
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    /// A held-out demo set starts where asked, records its seeds, and may not reach the
+    /// evaluation seeds.
+    #[test]
+    fn first_seed_shifts_the_demo_seeds_and_stays_below_the_evaluation_seeds() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("held_out.hdf5");
+        let report = collect_from("reach_target", 2, 5000, &out, false).unwrap();
+        assert!(
+            report.seeds.iter().all(|&s| s >= 5000),
+            "{:?}",
+            report.seeds
+        );
+        assert!(report.seeds[0] < 5024, "{:?}", report.seeds);
+        let err = collect_from("reach_target", 2, FIRST_EVAL_SEED - 10, &out, false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("99990") && err.contains("0 ..= 99976"),
+            "{err}"
+        );
     }
 }

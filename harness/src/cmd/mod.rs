@@ -9,6 +9,7 @@ pub mod bench;
 pub mod check_task;
 pub mod collect;
 pub mod eval;
+pub mod fit;
 pub mod keyposes;
 pub mod paired;
 pub mod plot;

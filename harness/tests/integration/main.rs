@@ -10,6 +10,7 @@ mod common;
 mod bench_smoke;
 mod crash_safety;
 mod determinism;
+mod fit;
 mod fuzz_inputs;
 mod keyposes;
 mod regress;

@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod config;
 pub mod dte;
+pub mod fit;
 pub mod keypose_hold;
 pub mod model;
 pub mod policy;
@@ -28,4 +29,5 @@ pub const fn registry_entry() -> PolicyEntry {
         "SegDiff: segmented trajectory diffusion with dynamic temporal ensembling",
     )
     .with_bench(&bench::BENCH)
+    .with_fit(fit::fit_entry)
 }

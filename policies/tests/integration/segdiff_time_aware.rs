@@ -8,8 +8,10 @@ use candle_core::Device;
 use segbench_core::{Action, ObsHistory, ObsLayout, Observation};
 use segbench_policies::api::RegisteredModel;
 use segbench_policies::codec::ENC_DIM;
+use segbench_policies::fit::FitRequest;
 use segbench_policies::registry;
 use segbench_policies::samples::TrainEpisode;
+use segbench_policies::segdiff::fit::measure_fit;
 use segbench_policies::segdiff::speed::telemetry_key;
 use segbench_policies::segdiff::{BufferUpdate, SegDiffModel};
 
@@ -79,6 +81,29 @@ fn time_aware_models_predict_durations_and_literal_configs_are_unchanged() {
     assert_eq!(timed.model.spec.shape.action_dim, ENC_DIM + 1);
     let json = serde_json::to_string(&timed.meta.config).unwrap();
     assert!(json.contains("\"buffer_update\":\"time_aware\""), "{json}");
+
+    // The fit probe (`segdiff::fit`) reports a duration error for time-aware models only;
+    // trained 400 steps, the model's keyposes and remaining durations are much closer to
+    // the demos' than those of the same model trained 3 steps.
+    let episodes: Vec<TrainEpisode> = (0..4).map(episode).collect();
+    let req = FitRequest::default();
+    let barely = train(&dir.path().join("barely"), "time_aware", "3");
+    let timed_fit = measure_fit(&timed, &episodes, &req).unwrap();
+    let barely_fit = measure_fit(&barely, &episodes, &req).unwrap();
+    let literal_fit = measure_fit(&literal, &episodes, &req).unwrap();
+    assert!(literal_fit.metric("duration_steps").is_none());
+    assert_eq!(
+        timed_fit.samples, 76,
+        "4 demos x the 19 frames before their last keypose"
+    );
+    let mean = |f: &segbench_policies::fit::FitReport, m: &str| f.metric(m).unwrap().mean;
+    for m in ["duration_steps", "keypose_pos_mm"] {
+        assert_eq!(timed_fit.metric(m).unwrap().n, 76);
+        assert!(
+            mean(&timed_fit, m) < 0.7 * mean(&barely_fit, m),
+            "{m}: trained {timed_fit:?} vs barely trained {barely_fit:?}"
+        );
+    }
 
     // Roll the time-aware policy forward on a kinematic arm that reaches each command.
     let mut policy = timed.into_runtime(Default::default()).unwrap();
