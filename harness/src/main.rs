@@ -197,8 +197,16 @@ enum Cmd {
     /// trajectory errors in mm / degrees); a Markdown table, `--out` the typed reports.
     Fit {
         /// Checkpoints (weights files or training directories).
-        #[arg(required = true)]
+        #[arg(required_unless_present = "sweep")]
         checkpoints: Vec<PathBuf>,
+        /// Every finished model of this sweep output directory instead (reports in
+        /// DIR/fit/, resumable; table per training variant in DIR/fit.md).
+        #[arg(long, conflicts_with_all = ["checkpoints", "demos", "max_demos", "out", "force"])]
+        sweep: Option<PathBuf>,
+        /// With --sweep: also measure on these demo files, each on the models of its task
+        /// (e.g. `collect --first-seed 50000`).
+        #[arg(long, requires = "sweep")]
+        held_out: Vec<PathBuf>,
         /// Demo file of the checkpoints' task (default: each model's training demos, from
         /// train_info.json beside its weights).
         #[arg(long)]
@@ -428,6 +436,24 @@ fn main() -> Result<()> {
         } => cmd::table::run(&dir, timing, speed, &paired, paper.as_deref())?,
         Cmd::Paired { a, b } => cmd::paired::run_files(&a, &b)?,
         Cmd::Fit {
+            sweep: Some(dir),
+            held_out,
+            samples,
+            sampling_steps,
+            seed,
+            batch_size,
+            ..
+        } => cmd::fit_sweep::run(cmd::fit_sweep::SweepFitJob {
+            dir,
+            held_out,
+            request: segbench_policies::fit::FitRequest {
+                max_samples: samples,
+                sampling_steps,
+                seed,
+                batch_size,
+            },
+        })?,
+        Cmd::Fit {
             checkpoints,
             demos,
             max_demos,
@@ -437,6 +463,7 @@ fn main() -> Result<()> {
             batch_size,
             out,
             force,
+            ..
         } => cmd::fit::run(cmd::fit::FitJob {
             checkpoints,
             demos,

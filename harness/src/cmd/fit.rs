@@ -230,7 +230,8 @@ pub fn table(infos: &[FitInfo]) -> String {
     s
 }
 
-fn short(v: f64) -> String {
+/// A number in a table cell: 0 decimals from 100, 2 from 1, else 4.
+pub(crate) fn short(v: f64) -> String {
     if v.abs() >= 100.0 {
         format!("{v:.0}")
     } else if v.abs() >= 1.0 {

@@ -10,6 +10,7 @@ pub mod check_task;
 pub mod collect;
 pub mod eval;
 pub mod fit;
+pub mod fit_sweep;
 pub mod keyposes;
 pub mod paired;
 pub mod plot;

@@ -179,3 +179,82 @@ fn fit_probe_measures_keypose_errors_of_segdiff_checkpoints() {
         );
     }
 }
+
+/// `fit --sweep`: every SegDiff model of a toy sweep (DP's are skipped: no probe) measured
+/// on its training demos and on a held-out file of its task, one row per training variant
+/// in the sweep's order; a second run reads the reports back, another seed measures again.
+#[test]
+fn fit_sweep_measures_every_probed_model_and_resumes() {
+    use segbench::cmd::fit_sweep::{SweepFitFile, FIT_DIR, FIT_TABLE};
+    use segbench::sweep::config::parse;
+    use segbench::sweep::graph::expand;
+    use segbench::sweep::run::{run_sweep, RunOptions};
+
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("sweep");
+    let variants = "\n[[variant]]\nlabel = \"SegDiff L {interp_len}\"\ntrain_grid = { interp_len = [8, 4] }\n\n[[variant]]\nlabel = \"DP\"\npolicy = \"dp\"\n";
+    let text_toml = crate::common::toy_sweep("fitted", "[0, 1]", 2, 30, variants);
+    let graph = expand(&parse(&text_toml, "fitted.toml").unwrap()).unwrap();
+    let s = run_sweep(
+        &graph,
+        &text_toml,
+        &RunOptions {
+            progress: false,
+            ..RunOptions::new(&root)
+        },
+    )
+    .unwrap();
+    assert!(s.failed.is_empty(), "{:?}", s.failed);
+    let held = dir.path().join("held.hdf5");
+    collect(&held, "2", "60000");
+    let run = |seed: &str| {
+        let o = segbench(&[
+            "fit",
+            "--sweep",
+            root.to_str().unwrap(),
+            "--held-out",
+            held.to_str().unwrap(),
+            "--samples",
+            "8",
+            "--seed",
+            seed,
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        text(&o)
+    };
+    let first = run("0");
+    let table = std::fs::read_to_string(root.join(FIT_TABLE)).unwrap();
+    assert!(first.contains(&table), "{first}");
+    let rows: Vec<&str> = table
+        .lines()
+        .filter(|l| l.starts_with("| SegDiff"))
+        .collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    assert!(
+        rows[0].starts_with("| SegDiff L 8 |") && rows[0].contains("| 0, 1 |"),
+        "{table}"
+    );
+    assert!(
+        rows[1].starts_with("| SegDiff L 4 |"),
+        "sweep order, not label order: {table}"
+    );
+    assert!(!table.contains("| DP"), "{table}");
+    // One report per SegDiff model: training demos, then the held-out file.
+    let reports: Vec<PathBuf> = std::fs::read_dir(root.join(FIT_DIR))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(reports.len(), 4, "2 L x 2 seeds: {reports:?}");
+    let f: SweepFitFile = serde_json::from_slice(&std::fs::read(&reports[0]).unwrap()).unwrap();
+    assert_eq!(f.infos.len(), 2);
+    assert!(f.infos[0].training_set && !f.infos[1].training_set);
+    assert_eq!(f.infos[1].num_demos, 2);
+    // Resumed: same settings read back (no "fit ..." progress line); a new seed re-measures.
+    assert!(first.contains("fit reach_target-v0"), "{first}");
+    let again = run("0");
+    assert!(!again.contains("fit reach_target-v0"), "{again}");
+    let reseeded = run("3");
+    assert!(reseeded.contains("fit reach_target-v0"), "{reseeded}");
+    let f3: SweepFitFile = serde_json::from_slice(&std::fs::read(&reports[0]).unwrap()).unwrap();
+    assert_eq!(f3.request.seed, 3);
+}
