@@ -12,8 +12,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// `format` of a fit report.
-pub const FIT_FORMAT: &str = "segbench.fit/1";
+/// `format` of a fit report (2: SegDiff gained `duration_bias_steps`); reports of another
+/// format are measured again by `fit --sweep`.
+pub const FIT_FORMAT: &str = "segbench.fit/2";
 
 /// What to measure.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

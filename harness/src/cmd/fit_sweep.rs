@@ -4,8 +4,8 @@
 //! Each finished training job (`train/<key>/job.json` with its weights) of a policy that has
 //! a probe is measured on its training demos and on every `--held-out` file of its task;
 //! the reports go to `fit/<key>.json` ([`SweepFitFile`], atomically) and a later run with
-//! the same settings and held-out files reads them instead of measuring again (resumable,
-//! like the sweep). The table (`fit.md`, also printed) has one row per training variant and
+//! the same settings, held-out files and report format reads them instead of measuring
+//! again (resumable, like the sweep). The table (`fit.md`, also printed) has one row per training variant and
 //! task: the mean over seeds of each metric's mean, training demos then held-out demos.
 //! Rows follow the sweep's variant order (`plan.json`).
 
@@ -131,7 +131,11 @@ pub fn fit_sweep(job: &SweepFitJob) -> Result<Vec<(TrainMarker, SweepFitFile)>, 
         let path = fit_dir.join(format!("{}.json", crate::sweep::keys::short(&m.marker.key)));
         if path.is_file() {
             if let Ok(done) = read_result::<SweepFitFile>(&path) {
-                if done.request == job.request && done.held_out == names {
+                let current = done
+                    .infos
+                    .iter()
+                    .all(|i| i.report.format == segbench_policies::fit::FIT_FORMAT);
+                if current && done.request == job.request && done.held_out == names {
                     out.push((m.marker, done));
                     continue;
                 }
@@ -196,6 +200,7 @@ pub fn sweep_table(results: &[(TrainMarker, SweepFitFile)], variant_order: &[Str
         ("keypose_rot_deg", "keypose deg"),
         ("rmse", "RMSE (norm.)"),
         ("duration_steps", "duration steps"),
+        ("duration_bias_steps", "duration bias steps"),
     ];
     let held = results.iter().any(|(_, f)| f.infos.len() > 1);
     let mut s = String::from("| model (its variants) | task | seeds |");

@@ -8,7 +8,8 @@
 //! points, the paper's `a_{k_m}`) and the first point (what RAND executes) in millimetres
 //! and degrees, the trajectory's mean point distance, the keypose's gripper command, the
 //! RMSE in normalised units (the unit of the reconstruction statistics behind delta) and,
-//! for the time-aware update, the predicted remaining duration in control steps. The
+//! for the time-aware update, the predicted remaining duration's error and signed bias in
+//! control steps. The
 //! position and angle errors do not depend on L's resampling (every L puts its last point
 //! on the keypose), so rows of an L study compare directly.
 
@@ -50,6 +51,7 @@ struct Errors {
     traj_pos_mm: Vec<f64>,
     rmse: Vec<f64>,
     duration_steps: Vec<f64>,
+    duration_bias_steps: Vec<f64>,
 }
 
 fn dist_mm(a: &Action, b: &Action) -> f64 {
@@ -139,6 +141,14 @@ pub fn measure_fit(
             "remaining-duration error |T_hat - T|, control steps (time-aware update)",
             &errs.duration_steps,
         ));
+        // Signed: the time-aware update cuts the curve at n_exec (L - 1) / T_hat, so a
+        // model that predicts too little time left (negative) executes faster than the demos.
+        metrics.push(FitMetric::of(
+            "duration_bias_steps",
+            "remaining-duration bias T_hat - T, control steps (negative: predicts less time \
+             left than the demo took, so the update runs ahead)",
+            &errs.duration_bias_steps,
+        ));
     }
     Ok(FitReport {
         format: FIT_FORMAT.into(),
@@ -203,8 +213,9 @@ fn measure_chunk(
             / got.len() as f64;
         errs.traj_pos_mm.push(mean);
         if let (Some(gt), Some(wt)) = (got_tau, want_tau) {
-            errs.duration_steps
-                .push(f64::from((duration_estimate(&gt) - wt[0]).abs()));
+            let bias = f64::from(duration_estimate(&gt) - wt[0]);
+            errs.duration_steps.push(bias.abs());
+            errs.duration_bias_steps.push(bias);
         }
     }
     Ok(())

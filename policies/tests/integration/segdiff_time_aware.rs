@@ -92,6 +92,10 @@ fn time_aware_models_predict_durations_and_literal_configs_are_unchanged() {
     let barely_fit = measure_fit(&barely, &episodes, &req).unwrap();
     let literal_fit = measure_fit(&literal, &episodes, &req).unwrap();
     assert!(literal_fit.metric("duration_steps").is_none());
+    let bias = timed_fit
+        .metric("duration_bias_steps")
+        .expect("signed duration error");
+    assert!(bias.mean.abs() <= timed_fit.metric("duration_steps").unwrap().mean);
     assert_eq!(
         timed_fit.samples, 76,
         "4 demos x the 19 frames before their last keypose"
