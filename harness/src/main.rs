@@ -339,6 +339,13 @@ fn main() -> Result<()> {
     if std::env::var_os("RUST_LIB_BACKTRACE").is_none() {
         std::env::set_var("RUST_LIB_BACKTRACE", "0");
     }
+    // A reader that stops early (`segbench table DIR | head`) ends us quietly, as it ends
+    // other Unix tools: Rust ignores SIGPIPE, so `print!` would panic on the closed pipe.
+    // SAFETY: called before any other thread exists; SIG_DFL is a valid disposition.
+    #[cfg(unix)]
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     // A misspelt SEGBENCH_SIMD would otherwise be ignored and the run go on at another
     // kernel level than asked.

@@ -12,6 +12,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::common::percentile::nearest_rank;
+
 /// `format` of a fit report (2: SegDiff gained `duration_bias_steps`); reports of another
 /// format are measured again by `fit --sweep`.
 pub const FIT_FORMAT: &str = "segbench.fit/2";
@@ -68,13 +70,7 @@ impl FitMetric {
     pub fn of(name: &str, what: &str, values: &[f64]) -> Self {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(|a, b| a.total_cmp(b));
-        let rank = |p: f64| -> f64 {
-            if v.is_empty() {
-                return 0.0;
-            }
-            let r = (p * v.len() as f64).ceil() as usize;
-            v[r.clamp(1, v.len()) - 1]
-        };
+        let rank = |p: f64| nearest_rank(&v, p).unwrap_or(0.0);
         FitMetric {
             name: name.into(),
             what: what.into(),

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use segbench_core::{Env, ObsHistory, ObsLayout, Policy, Telemetry};
 use segbench_policies::api::{BenchVariant, PolicyEntry, TrainData, TrainRequest};
+use segbench_policies::common::percentile::nearest_rank;
 use segbench_policies::cond_model::TrainProgress;
 use segbench_policies::nets::flops;
 use segbench_policies::registry;
@@ -210,8 +211,7 @@ impl LatencyStats {
         }
         let mut sorted = wall_ms.to_vec();
         sorted.sort_by(f64::total_cmp);
-        let rank =
-            |p: f64| sorted[((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1];
+        let rank = |p: f64| nearest_rank(&sorted, p).unwrap_or(0.0);
         Some(LatencyStats {
             n: wall_ms.len(),
             mean_ms: mean(wall_ms),

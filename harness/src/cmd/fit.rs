@@ -6,7 +6,7 @@
 //! training set by default (`train_info.json` beside the weights), or any file of the same
 //! task (`--demos`, e.g. demos collected from unseen seeds); the report records which, and
 //! whether the file is the training set. Every checkpoint, its policy's probe and its demos
-//! are checked before the first measurement; the table goes to stdout and `--out` writes
+//! are checked before the first measurement (each demo file read once); the table goes to stdout and `--out` writes
 //! the typed reports ([`FitInfo`], a JSON list) atomically.
 
 use std::path::{Path, PathBuf};
@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use segbench_data::dataset_hash;
 use segbench_policies::fit::{FitReport, FitRequest};
 use segbench_policies::registry;
+use segbench_policies::samples::TrainEpisode;
 
 use crate::atomic::check_new_output;
 use crate::checkpoint::{Checkpoint, TrainDemos};
@@ -59,15 +60,72 @@ pub struct FitJob {
     pub force: bool,
 }
 
+/// Demo files read for a probe, each once: a multi-checkpoint `fit` and `fit --sweep` ask
+/// for the same files (a held-out set, a shared training set) for many models.
+#[derive(Default)]
+pub struct DemoCache {
+    loaded: Vec<LoadedDemos>,
+}
+
+/// One demo file's first `max_demos` episodes with what the checks need.
+struct LoadedDemos {
+    path: PathBuf,
+    max_demos: Option<usize>,
+    episodes: Vec<TrainEpisode>,
+    /// The task the file records, if it records one.
+    task: Option<String>,
+    /// SHA-256 of the file (training-set detection).
+    hash: String,
+}
+
+impl DemoCache {
+    /// Index of `demos` in the cache, reading the file on first use.
+    fn load(&mut self, demos: &TrainDemos) -> Result<usize, HarnessError> {
+        if let Some(i) = self
+            .loaded
+            .iter()
+            .position(|l| l.path == demos.path && l.max_demos == demos.max_demos)
+        {
+            return Ok(i);
+        }
+        if !demos.path.is_file() {
+            return Err(HarnessError::Invalid {
+                what: "--demos".into(),
+                value: demos.path.display().to_string(),
+                accepted: "an existing demo file".into(),
+            });
+        }
+        let (episodes, ds, _) = load_episodes(&demos.path, demos.max_demos)?;
+        self.loaded.push(LoadedDemos {
+            path: demos.path.clone(),
+            max_demos: demos.max_demos,
+            episodes,
+            task: dataset_task(&ds),
+            hash: dataset_hash(&demos.path)?,
+        });
+        Ok(self.loaded.len() - 1)
+    }
+
+    /// The task recorded by the whole file at `path` (read into the cache).
+    pub fn task_of(&mut self, path: &Path) -> Result<Option<String>, HarnessError> {
+        let i = self.load(&TrainDemos {
+            path: path.to_path_buf(),
+            max_demos: None,
+        })?;
+        Ok(self.loaded[i].task.clone())
+    }
+}
+
 /// A checkpoint ready to measure: everything checked, nothing computed.
 struct Planned {
     ckpt: Checkpoint,
     fit: segbench_policies::api::FitFn,
-    demos: TrainDemos,
+    /// Index of its demos in the [`DemoCache`].
+    demos: usize,
     training_set: bool,
 }
 
-fn plan_one(path: &Path, job: &FitJob) -> Result<Planned, HarnessError> {
+fn plan_one(path: &Path, job: &FitJob, cache: &mut DemoCache) -> Result<Planned, HarnessError> {
     let ckpt = Checkpoint::open(path)?;
     let entry = registry::lookup(&ckpt.meta.policy).map_err(|e| policy_err("checkpoint", e))?;
     let Some(fit) = entry.fit else {
@@ -102,24 +160,33 @@ fn plan_one(path: &Path, job: &FitJob) -> Result<Planned, HarnessError> {
             d
         }
     };
-    if !demos.path.is_file() {
-        return Err(HarnessError::Invalid {
-            what: "--demos".into(),
-            value: demos.path.display().to_string(),
-            accepted: "an existing demo file".into(),
-        });
+    let i = cache.load(&demos)?;
+    let loaded = &cache.loaded[i];
+    if let Some(t) = loaded.task.as_deref() {
+        if t != ckpt.meta.task {
+            return Err(HarnessError::Invalid {
+                what: "--demos".into(),
+                value: format!("{} (demos of task `{t}`)", demos.path.display()),
+                accepted: format!("demos of the checkpoint's task `{}`", ckpt.meta.task),
+            });
+        }
     }
-    let training_set = dataset_hash(&demos.path)? == ckpt.meta.dataset_hash;
+    let training_set = loaded.hash == ckpt.meta.dataset_hash;
     Ok(Planned {
         ckpt,
         fit,
-        demos,
+        demos: i,
         training_set,
     })
 }
 
 /// Runs the probe on every checkpoint (all checked first) and returns the reports.
 pub fn fit(job: &FitJob) -> Result<Vec<FitInfo>, HarnessError> {
+    fit_cached(job, &mut DemoCache::default())
+}
+
+/// [`fit`] with demo files read through `cache` (shared across calls by `fit --sweep`).
+pub fn fit_cached(job: &FitJob, cache: &mut DemoCache) -> Result<Vec<FitInfo>, HarnessError> {
     if job.checkpoints.is_empty() {
         return Err(HarnessError::Invalid {
             what: "checkpoints".into(),
@@ -144,7 +211,7 @@ pub fn fit(job: &FitJob) -> Result<Vec<FitInfo>, HarnessError> {
     let planned: Vec<Planned> = job
         .checkpoints
         .iter()
-        .map(|p| plan_one(p, job))
+        .map(|p| plan_one(p, job, cache))
         .collect::<Result<_, _>>()?;
     if let Some(out) = &job.out {
         let inputs: Vec<(&str, &Path)> = planned
@@ -152,7 +219,7 @@ pub fn fit(job: &FitJob) -> Result<Vec<FitInfo>, HarnessError> {
             .flat_map(|p| {
                 [
                     ("checkpoint", p.ckpt.weights.as_path()),
-                    ("--demos", p.demos.path.as_path()),
+                    ("--demos", cache.loaded[p.demos].path.as_path()),
                 ]
             })
             .collect();
@@ -161,24 +228,14 @@ pub fn fit(job: &FitJob) -> Result<Vec<FitInfo>, HarnessError> {
     let device = candle_core::Device::Cpu;
     let mut infos = Vec::with_capacity(planned.len());
     for p in &planned {
-        let (episodes, ds, _) = load_episodes(&p.demos.path, p.demos.max_demos)?;
-        let file_task = dataset_task(&ds);
-        if let Some(t) = file_task.as_deref() {
-            if t != p.ckpt.meta.task {
-                return Err(HarnessError::Invalid {
-                    what: "--demos".into(),
-                    value: format!("{} (demos of task `{t}`)", p.demos.path.display()),
-                    accepted: format!("demos of the checkpoint's task `{}`", p.ckpt.meta.task),
-                });
-            }
-        }
-        let report = (p.fit)(&p.ckpt.weights, &device, &episodes, &job.request)
+        let demos = &cache.loaded[p.demos];
+        let report = (p.fit)(&p.ckpt.weights, &device, &demos.episodes, &job.request)
             .map_err(|e| policy_err("fit", e))?;
         infos.push(FitInfo {
             checkpoint: p.ckpt.weights.display().to_string(),
             task: p.ckpt.meta.task.clone(),
-            demos: p.demos.path.display().to_string(),
-            num_demos: episodes.len(),
+            demos: demos.path.display().to_string(),
+            num_demos: demos.episodes.len(),
             training_set: p.training_set,
             report,
         });

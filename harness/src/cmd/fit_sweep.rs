@@ -18,8 +18,7 @@ use segbench_policies::fit::FitRequest;
 use segbench_policies::registry;
 
 use crate::atomic::write_atomic;
-use crate::cmd::fit::{fit, short, FitInfo, FitJob};
-use crate::cmd::train::{dataset_task, load_episodes};
+use crate::cmd::fit::{fit_cached, short, DemoCache, FitInfo, FitJob};
 use crate::error::{io_err, HarnessError};
 use crate::results::{
     read_plan, read_result, write_result, TrainMarker, TRAIN_DIR, TRAIN_MARKER, WEIGHTS,
@@ -107,11 +106,11 @@ pub fn fit_sweep(job: &SweepFitJob) -> Result<Vec<(TrainMarker, SweepFitFile)>, 
                     .join(", "),
         });
     }
-    // Each held-out file's task, read once, before any measurement.
+    // Each held-out file read once (kept for every model of its task), before any measurement.
+    let mut cache = DemoCache::default();
     let mut held: Vec<(PathBuf, String)> = Vec::new();
     for p in &job.held_out {
-        let (_, ds, _) = load_episodes(p, Some(0))?;
-        let task = dataset_task(&ds).ok_or_else(|| HarnessError::Invalid {
+        let task = cache.task_of(p)?.ok_or_else(|| HarnessError::Invalid {
             what: "--held-out".into(),
             value: p.display().to_string(),
             accepted: "a demo file that records its task (segbench collect writes it)".into(),
@@ -141,15 +140,18 @@ pub fn fit_sweep(job: &SweepFitJob) -> Result<Vec<(TrainMarker, SweepFitFile)>, 
                 }
             }
         }
-        let one = |demos: Option<PathBuf>| -> Result<FitInfo, HarnessError> {
-            let mut infos = fit(&FitJob {
-                checkpoints: vec![m.dir.clone()],
-                demos,
-                max_demos: None,
-                request: job.request.clone(),
-                out: None,
-                force: false,
-            })?;
+        let mut one = |demos: Option<PathBuf>| -> Result<FitInfo, HarnessError> {
+            let mut infos = fit_cached(
+                &FitJob {
+                    checkpoints: vec![m.dir.clone()],
+                    demos,
+                    max_demos: None,
+                    request: job.request.clone(),
+                    out: None,
+                    force: false,
+                },
+                &mut cache,
+            )?;
             Ok(infos.remove(0))
         };
         let mut infos = vec![one(None)?];

@@ -11,10 +11,14 @@ use segbench::cmd::fit::FitInfo;
 use crate::common::{segbench, text};
 
 fn collect(path: &Path, n: &str, first_seed: &str) {
+    collect_task("reach_target", path, n, first_seed);
+}
+
+fn collect_task(task: &str, path: &Path, n: &str, first_seed: &str) {
     let o = segbench(&[
         "collect",
         "--task",
-        "reach_target",
+        task,
         "--episodes",
         n,
         "--first-seed",
@@ -164,6 +168,21 @@ fn fit_probe_measures_keypose_errors_of_segdiff_checkpoints() {
     assert!(
         !d.join("x.json").exists(),
         "nothing written when one checkpoint is refused"
+    );
+    // Demos of another task, refused while planning, whichever checkpoint they are paired with.
+    let other = d.join("other_task.hdf5");
+    collect_task("push_button", &other, "1", "0");
+    let (o, _) = fit(&[&s(&trained), &s(&barely), "--demos", &s(&other)]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("demos of task `push_button")
+            && text(&o).contains("checkpoint's task `reach_target"),
+        "{}",
+        text(&o)
+    );
+    assert!(
+        !text(&o).contains("| keypose_pos_mm"),
+        "no table: nothing measured"
     );
     for (flag, v, says) in [
         ("--sampling-steps", "0", "1 ..="),

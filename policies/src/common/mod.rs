@@ -1,6 +1,6 @@
 //! Shared machinery of the diffusion engine and the policies built on it: the error type,
 //! device and compute-thread selection, parameter storage with seeded initialisation,
-//! seeded random tensors, the min-max normalizer, EMA of weights, the optimizer with its
+//! seeded random tensors, the min-max normalizer, EMA of weights, nearest-rank percentiles, the optimizer with its
 //! learning-rate schedule and gradient clipping, checkpoint I/O (typed sidecar loading included),
 //! and the execution pieces batched policies share: per-environment slots, the temporal
 //! ensembler and the chunk executor; and the minibatch loop pieces every trainer shares.
@@ -16,6 +16,7 @@ pub mod hold;
 pub mod normalizer;
 pub mod optim;
 pub mod params;
+pub mod percentile;
 pub mod quat_sign;
 pub mod random;
 pub mod slots;

@@ -13,6 +13,7 @@ use crate::api::{FieldNeed, InferenceOverrides, Profile, RegistryConfig, EEF_POS
 use crate::common::checks;
 use crate::common::error::{EngineError, Result};
 use crate::common::optim::OptimConfig;
+use crate::common::percentile::nearest_rank;
 use crate::cond_model::NormConfig;
 use crate::diffusion::schedule::DiffusionConfig;
 use crate::diffusion::train::TrainConfig;
@@ -128,13 +129,7 @@ impl ReconStats {
     pub fn from_values(values: &[f32], inversion_steps: usize, sampling_steps: usize) -> Self {
         let mut v: Vec<f32> = values.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(|a, b| a.total_cmp(b));
-        let pct = |p: f64| -> f32 {
-            if v.is_empty() {
-                return 0.0;
-            }
-            let rank = (p * v.len() as f64).ceil() as usize;
-            v[rank.clamp(1, v.len()) - 1]
-        };
+        let pct = |p: f64| nearest_rank(&v, p).unwrap_or(0.0);
         ReconStats {
             n: v.len(),
             max: v.last().copied().unwrap_or(0.0),
