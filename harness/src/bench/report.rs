@@ -378,17 +378,28 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
             "The same model and held-out episodes through the rollout engine with the largest \
              batch of environments in lockstep (one batched policy call per control step) and \
              with one environment at a time (target: >= 5x at quick size); `same` says every \
-             episode's outcome and length matched.\n"
+             episode's outcome and length matched. `bound`: the most batching could buy here, \
+             the one-at-a-time run's seconds over its network products' arithmetic (`GFLOP`) at \
+             this run's sgemm peak, as if a batched run did that arithmetic at the peak and \
+             everything else were free; a policy whose batch-1 products already run at a fifth \
+             of the peak or more cannot reach 5x.\n"
         );
         let _ = writeln!(
             s,
-            "| policy | size | episodes | mean steps | envs | episodes/s batched | episodes/s one at a time | speedup | same |"
+            "| policy | size | episodes | mean steps | envs | episodes/s batched | episodes/s one at a time | speedup | GFLOP | bound | same |"
         );
-        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---|");
+        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|");
         for (k, b) in evals {
+            let bound = p
+                .sgemm_peak_gflops
+                .and_then(|peak| b.speedup_bound(peak))
+                .map_or("-".to_string(), |x| format!("{x:.1}x"));
+            let gflop = b
+                .single_gflop
+                .map_or("-".to_string(), |g| format!("{g:.1}"));
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {:.0} | {} | {:.2} | {:.2} | {:.1}x | {} |",
+                "| {} | {} | {} | {:.0} | {} | {:.2} | {:.2} | {:.1}x | {} | {} | {} |",
                 k.policy,
                 k.size,
                 b.episodes,
@@ -397,6 +408,8 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
                 b.batched_episodes_per_s,
                 b.single_episodes_per_s,
                 b.speedup,
+                gflop,
+                bound,
                 if b.identical { "yes" } else { "NO" }
             );
         }

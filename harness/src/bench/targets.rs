@@ -95,8 +95,17 @@ pub fn targets(bench: &PolicyBench, cmp: Option<&Comparison>) -> Vec<TargetCheck
     }
     for k in bench.cases.iter().filter(|k| k.size == "quick") {
         if let Some(b) = &k.batched_eval {
+            let bound = bench
+                .sgemm_peak_gflops
+                .and_then(|peak| b.speedup_bound(peak))
+                .map_or(String::new(), |x| {
+                    format!(", arithmetic bound {x:.1}x")
+                });
             out.push(TargetCheck {
-                what: format!("{} batched evaluation speed-up ({} envs)", k.id, b.n_envs),
+                what: format!(
+                    "{} batched evaluation speed-up ({} envs{bound})",
+                    k.id, b.n_envs
+                ),
                 value: b.speedup,
                 target: format!(">= {BATCHED_EVAL_TARGET}x"),
                 met: b.speedup >= BATCHED_EVAL_TARGET,

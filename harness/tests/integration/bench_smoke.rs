@@ -92,6 +92,17 @@ fn every_policy_variant_and_batch_has_a_row() {
             case.id
         );
         assert!(e.batched_s > 0.0 && e.single_s > 0.0 && e.mean_steps >= 1.0);
+        // The arithmetic of the one-at-a-time run was counted (the policy runs on the
+        // measuring thread), and the bound is its time over that arithmetic at the peak.
+        let g = e.single_gflop.expect("arithmetic counted");
+        assert!(g > 0.0, "{}: no network products counted", case.id);
+        let bound = e.speedup_bound(100.0).unwrap();
+        assert!(
+            (bound - e.single_s * 100.0 / g).abs() <= 1e-9 * bound,
+            "{}",
+            case.id
+        );
+        assert_eq!(e.speedup_bound(0.0), None);
         for r in &case.inference {
             let p = r
                 .prediction
@@ -410,6 +421,25 @@ fn markdown_has_every_row_and_says_when_there_is_no_reference() {
         "one row per inference row plus the header"
     );
     assert!(arithmetic.contains("GFLOP/s, 2048 x 2048 f32"));
+    // The batched-evaluation rows carry the counted arithmetic and the bound it implies.
+    let evals = md
+        .split("### Batched evaluation")
+        .nth(1)
+        .expect("the batched-evaluation table")
+        .split("###")
+        .next()
+        .unwrap();
+    assert!(evals.contains("| GFLOP | bound | same |"), "{evals}");
+    let eval_rows: Vec<&str> = evals
+        .lines()
+        .filter(|l| l.starts_with("| "))
+        .skip(1)
+        .collect();
+    assert!(!eval_rows.is_empty());
+    for row in eval_rows {
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        assert!(cells[cells.len() - 3].ends_with('x'), "bound in {row}");
+    }
     assert!(md.contains("No PyTorch reference in this run"));
     let section = md
         .split("### Inference latency per control step")
