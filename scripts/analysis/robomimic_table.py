@@ -1,5 +1,6 @@
 """Issue 16's RoboMimic table in one place: every method's 30 / 100-demo cells pooled over the
-training seeds measured with its current code, beside the paper's number and the issue's target.
+training seeds measured with its current code, and the learning-curve points of the cells whose
+targets the profile's 6000 steps miss, beside the paper's number and the issue's target.
 
 The cells were measured over many sessions into separate sweep directories (models are never
 committed, so one run directory holding them all does not exist); each committed table's
@@ -32,8 +33,14 @@ REF = os.path.join(ROOT, "results", "reference", "robomimic")
 
 TASKS = ["robosuite_lift-v0", "robosuite_can-v0", "robosuite_square-v0"]
 TASK_NAMES = {"robosuite_lift-v0": "Lift", "robosuite_can-v0": "Can", "robosuite_square-v0": "Square"}
-DEMOS = [30, 100]
-METHODS = ["DP", "DP+AWE", "SegDiff", "ACT", "CoA"]
+# Rows in this order: the five methods at the profile's 6000 steps, then the learning-curve
+# points of the cells whose targets the profile misses ("method, N steps": same method,
+# same robomimic_mid profile, N training steps).
+METHODS = [
+    "DP", "DP+AWE", "SegDiff", "ACT", "CoA",
+    "SegDiff, 12000 steps", "SegDiff, 24000 steps", "SegDiff, 48000 steps",
+    "DP, 24000 steps", "DP, 48000 steps", "DP+AWE, 12000 steps", "CoA, 12000 steps",
+]
 
 # (method, cells.csv relative to results/reference/robomimic, variant label in that file,
 #  tasks (None = every task in the file), demo counts (None = all), seeds (None = all)).
@@ -57,26 +64,47 @@ SOURCES = [
     # CoA: seed 0 from session 21, seed 1 from session 22.
     ("CoA", "coa_columns/cells.csv", "CoA", None, None, [0]),
     ("CoA", "seed1/cells.csv", "CoA", None, None, [1]),
+    # Learning-curve points (report sections 2f, 2j, 2l): Lift 100 and Square 200 for SegDiff,
+    # Square 200 for DP, Lift 30 for DP+AWE and CoA.
+    ("SegDiff, 12000 steps", "lift_curve/cells.csv", "SegDiff-12k", None, [100], None),
+    ("SegDiff, 24000 steps", "lift_curve/cells.csv", "SegDiff-24k", None, [100], None),
+    ("SegDiff, 24000 steps", "square_200/cells.csv", "SegDiff-24k", None, [200], None),
+    ("SegDiff, 48000 steps", "square_200_48k/cells.csv", "SegDiff-48k", None, [200], None),
+    ("DP, 24000 steps", "square_200/cells.csv", "DP-24k", None, [200], None),
+    ("DP, 48000 steps", "square_200_48k/cells.csv", "DP-48k", None, [200], None),
+    ("DP+AWE, 12000 steps", "lift_curve/cells.csv", "DP+AWE-12k", None, [30], None),
+    ("CoA, 12000 steps", "coa_curve/cells.csv", "CoA-12k", None, [30], None),
 ]
 
 # The paper's Tab. "detail_robomimic" (PH human demos with images: a reference, not the same
 # experiment); CoA and ACT are not in it.
 PAPER = {
-    "DP": {"robosuite_lift-v0": {30: 1.00, 100: 1.00}, "robosuite_can-v0": {30: 0.64, 100: 0.93},
-           "robosuite_square-v0": {30: 0.42, 100: 0.78}},
-    "DP+AWE": {"robosuite_lift-v0": {30: 1.00, 100: 1.00}, "robosuite_can-v0": {30: 0.62, 100: 0.87},
-               "robosuite_square-v0": {30: 0.36, 100: 0.77}},
-    "SegDiff": {"robosuite_lift-v0": {30: 1.00, 100: 1.00}, "robosuite_can-v0": {30: 0.66, 100: 0.92},
-                "robosuite_square-v0": {30: 0.44, 100: 0.78}},
+    "DP": {"robosuite_lift-v0": {30: 1.00, 100: 1.00, 200: 1.00},
+           "robosuite_can-v0": {30: 0.64, 100: 0.93, 200: 0.98},
+           "robosuite_square-v0": {30: 0.42, 100: 0.78, 200: 0.94}},
+    "DP+AWE": {"robosuite_lift-v0": {30: 1.00, 100: 1.00, 200: 1.00},
+               "robosuite_can-v0": {30: 0.62, 100: 0.87, 200: 0.96},
+               "robosuite_square-v0": {30: 0.36, 100: 0.77, 200: 0.88}},
+    "SegDiff": {"robosuite_lift-v0": {30: 1.00, 100: 1.00, 200: 1.00},
+                "robosuite_can-v0": {30: 0.66, 100: 0.92, 200: 0.98},
+                "robosuite_square-v0": {30: 0.44, 100: 0.78, 200: 0.92}},
 }
 
 
+def base(method):
+    """The method a row measures ("SegDiff, 12000 steps" -> "SegDiff")."""
+    return method.split(",")[0]
+
+
 def target(method, task, demos):
-    """Issue 16's floor for a cell, or None (Square's is at 200 demos, outside these rows)."""
-    if task == "robosuite_lift-v0":
+    """Issue 16's floor for a cell, or None."""
+    m = base(method)
+    if task == "robosuite_lift-v0" and demos >= 30:
         return 0.98
-    if task == "robosuite_can-v0" and demos == 100 and method in ("SegDiff", "DP"):
+    if task == "robosuite_can-v0" and demos == 100 and m in ("SegDiff", "DP"):
         return 0.90
+    if task == "robosuite_square-v0" and demos == 200 and m in ("SegDiff", "DP"):
+        return 0.75
     return None
 
 
@@ -135,7 +163,7 @@ def render(cells):
     ]
     flat = []
     for m in METHODS:
-        for n in DEMOS:
+        for n in sorted({k[2] for k in cells if k[0] == m}):
             row = []
             for t in TASKS:
                 seeds = cells.get((m, t, n), {})
@@ -147,7 +175,7 @@ def render(cells):
                 lo, hi = wilson(k, e)
                 per = " / ".join(f"{100 * seeds[s][0] / seeds[s][1]:.0f}" for s in sorted(seeds))
                 cell = f"{100 * k / e:.1f} [{100 * lo:.0f}, {100 * hi:.0f}] ({per})"
-                paper = PAPER.get(m, {}).get(t, {}).get(n)
+                paper = PAPER.get(base(m), {}).get(t, {}).get(n)
                 if paper is not None:
                     cell += f" paper {100 * paper:.0f}"
                 tg = target(m, t, n)
@@ -169,7 +197,7 @@ def main():
     table, flat = render(cells)
     note = (
         "\nPooled success in percent over the listed training seeds (50 held-out episodes each, "
-        "seeds 100000+) [95% Wilson on the pooled count] (per-seed rates, seed order 0, 1, 2); "
+        "seeds 100000+) [95% Wilson on the pooled count] (per-seed rates, seed order 0, 1, 2; the learning-curve rows are seed 0 unless more are listed); "
         "paper: Tab. detail_robomimic (PH human demos with images, a reference only); target: "
         "issue 16's floor, **met** when the pooled rate reaches it, **missed** when even the "
         "interval's upper end stays below it, else inside noise. Generated by scripts/analysis/robomimic_table.py "
