@@ -98,9 +98,7 @@ pub fn targets(bench: &PolicyBench, cmp: Option<&Comparison>) -> Vec<TargetCheck
             let bound = bench
                 .sgemm_peak_gflops
                 .and_then(|peak| b.speedup_bound(peak))
-                .map_or(String::new(), |x| {
-                    format!(", arithmetic bound {x:.1}x")
-                });
+                .map_or(String::new(), |x| format!(", arithmetic bound {x:.1}x"));
             out.push(TargetCheck {
                 what: format!(
                     "{} batched evaluation speed-up ({} envs{bound})",
