@@ -381,8 +381,8 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
              episode's outcome and length matched. `bound`: the most batching could buy here, \
              the one-at-a-time run's seconds over its network products' arithmetic (`GFLOP`) at \
              this run's sgemm peak, as if a batched run did that arithmetic at the peak and \
-             everything else were free; a policy whose batch-1 products already run at a fifth \
-             of the peak or more cannot reach 5x.\n"
+             everything else were free; a policy whose one-at-a-time run already does its \
+             arithmetic at a fifth of the peak or more cannot reach 5x.\n"
         );
         let _ = writeln!(
             s,

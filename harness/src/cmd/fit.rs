@@ -6,8 +6,8 @@
 //! training set by default (`train_info.json` beside the weights), or any file of the same
 //! task (`--demos`, e.g. demos collected from unseen seeds); the report records which, and
 //! whether the file is the training set. Every checkpoint, its policy's probe and its demos
-//! are checked before the first measurement (each demo file read once); the table goes to stdout and `--out` writes
-//! the typed reports ([`FitInfo`], a JSON list) atomically.
+//! are checked before the first measurement (each demo file read once); the table goes to
+//! stdout and `--out` writes the typed reports ([`FitInfo`], a JSON list) atomically.
 
 use std::path::{Path, PathBuf};
 
