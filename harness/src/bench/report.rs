@@ -382,13 +382,20 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
              the one-at-a-time run's seconds over its network products' arithmetic (`GFLOP`) at \
              this run's sgemm peak, as if a batched run did that arithmetic at the peak and \
              everything else were free; a policy whose one-at-a-time run already does its \
-             arithmetic at a fifth of the peak or more cannot reach 5x.\n"
+             arithmetic at a fifth of the peak or more cannot reach 5x. `bound w/ envs` adds \
+             the batched run's environment seconds (environments step one after another on \
+             one core whatever the batch). The split columns are each run's wall seconds inside \
+             the policy's `act`, inside the environments' `step` / `reset`, and the rest (the \
+             rollout engine's bookkeeping), batched / one at a time.\n"
         );
         let _ = writeln!(
             s,
-            "| policy | size | episodes | mean steps | envs | episodes/s batched | episodes/s one at a time | speedup | GFLOP | bound | same |"
+            "| policy | size | episodes | mean steps | envs | episodes/s batched | episodes/s one at a time | speedup | GFLOP | bound | bound w/ envs | policy s | envs s | other s | same |"
         );
-        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|");
+        let _ = writeln!(
+            s,
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"
+        );
         for (k, b) in evals {
             let bound = p
                 .sgemm_peak_gflops
@@ -397,9 +404,22 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
             let gflop = b
                 .single_gflop
                 .map_or("-".to_string(), |g| format!("{g:.1}"));
+            let bound_envs = p
+                .sgemm_peak_gflops
+                .and_then(|peak| b.speedup_bound_with_envs(peak))
+                .map_or("-".to_string(), |x| format!("{x:.1}x"));
+            let split = |f: &dyn Fn(&super::batched_eval::RunSplit, f64) -> f64| match (
+                b.batched_split,
+                b.single_split,
+            ) {
+                (Some(x), Some(y)) => {
+                    format!("{:.2} / {:.2}", f(&x, b.batched_s), f(&y, b.single_s))
+                }
+                _ => "-".to_string(),
+            };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {:.0} | {} | {:.2} | {:.2} | {:.1}x | {} | {} | {} |",
+                "| {} | {} | {} | {:.0} | {} | {:.2} | {:.2} | {:.1}x | {} | {} | {} | {} | {} | {} | {} |",
                 k.policy,
                 k.size,
                 b.episodes,
@@ -410,6 +430,10 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
                 b.speedup,
                 gflop,
                 bound,
+                bound_envs,
+                split(&|x, _| x.policy_s),
+                split(&|x, _| x.env_s),
+                split(&|x, wall| x.other_s(wall)),
                 if b.identical { "yes" } else { "NO" }
             );
         }

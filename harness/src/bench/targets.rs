@@ -95,13 +95,18 @@ pub fn targets(bench: &PolicyBench, cmp: Option<&Comparison>) -> Vec<TargetCheck
     }
     for k in bench.cases.iter().filter(|k| k.size == "quick") {
         if let Some(b) = &k.batched_eval {
-            let bound = bench
-                .sgemm_peak_gflops
+            let peak = bench.sgemm_peak_gflops;
+            let bound = peak
                 .and_then(|peak| b.speedup_bound(peak))
                 .map_or(String::new(), |x| format!(", arithmetic bound {x:.1}x"));
+            let bound_envs = peak
+                .and_then(|peak| b.speedup_bound_with_envs(peak))
+                .map_or(String::new(), |x| {
+                    format!(", {x:.1}x with the environments' time")
+                });
             out.push(TargetCheck {
                 what: format!(
-                    "{} batched evaluation speed-up ({} envs{bound})",
+                    "{} batched evaluation speed-up ({} envs{bound}{bound_envs})",
                     k.id, b.n_envs
                 ),
                 value: b.speedup,

@@ -103,6 +103,30 @@ fn every_policy_variant_and_batch_has_a_row() {
             case.id
         );
         assert_eq!(e.speedup_bound(0.0), None);
+        // Each run's seconds are split between the policy, the environments and the rest,
+        // and the parts fit in the run's wall time; the bound with the environments' seconds
+        // is the tighter one.
+        for (split, wall) in [(e.batched_split, e.batched_s), (e.single_split, e.single_s)] {
+            let split = split.expect("the run's time split");
+            assert!(
+                split.policy_s > 0.0 && split.env_s > 0.0,
+                "{}: {split:?}",
+                case.id
+            );
+            assert!(
+                split.policy_s + split.env_s <= wall,
+                "{}: {split:?} of {wall}",
+                case.id
+            );
+        }
+        let with_envs = e.speedup_bound_with_envs(100.0).unwrap();
+        let env_s = e.batched_split.unwrap().env_s;
+        assert!(
+            (with_envs - e.single_s / (g / 100.0 + env_s)).abs() <= 1e-9 * with_envs,
+            "{}",
+            case.id
+        );
+        assert!(with_envs < bound, "{}", case.id);
         for r in &case.inference {
             let p = r
                 .prediction
@@ -429,7 +453,10 @@ fn markdown_has_every_row_and_says_when_there_is_no_reference() {
         .split("###")
         .next()
         .unwrap();
-    assert!(evals.contains("| GFLOP | bound | same |"), "{evals}");
+    assert!(
+        evals.contains("| GFLOP | bound | bound w/ envs | policy s | envs s | other s | same |"),
+        "{evals}"
+    );
     let eval_rows: Vec<&str> = evals
         .lines()
         .filter(|l| l.starts_with("| "))
@@ -438,7 +465,12 @@ fn markdown_has_every_row_and_says_when_there_is_no_reference() {
     assert!(!eval_rows.is_empty());
     for row in eval_rows {
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
-        assert!(cells[cells.len() - 3].ends_with('x'), "bound in {row}");
+        assert!(cells[cells.len() - 7].ends_with('x'), "bound in {row}");
+        assert!(
+            cells[cells.len() - 6].ends_with('x'),
+            "bound w/ envs in {row}"
+        );
+        assert!(cells[cells.len() - 3].contains(" / "), "split in {row}");
     }
     assert!(md.contains("No PyTorch reference in this run"));
     let section = md

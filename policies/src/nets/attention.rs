@@ -21,7 +21,7 @@ use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Sha
 
 use crate::common::error::Result;
 use crate::nets::fused::slice as contiguous;
-use crate::nets::simd::{avx2_dispatch, axpy, dot};
+use crate::nets::simd::{avx2_dispatch, axpy, dot, lanes};
 use crate::nets::vexp;
 
 /// One attention's geometry: `heads` heads of `head_dim` features, queries `t`, keys `s`.
@@ -92,26 +92,146 @@ fn probabilities(
     }
 }
 
+/// One batch item and head's keys transposed, `kt[c * s_pad + j]` = feature `c` of key `j`,
+/// with `S` rounded up to `s_pad`, a multiple of 8 (the padding lanes stay 0): the scores of
+/// one query against eight keys are then eight-lane products down the features, with no
+/// per-key horizontal sum.
+struct KeysT {
+    kt: Vec<f32>,
+    s_pad: usize,
+}
+
+impl KeysT {
+    fn new(s: usize, hd: usize) -> Self {
+        let s_pad = s.div_ceil(8) * 8;
+        Self {
+            kt: vec![0f32; hd * s_pad],
+            s_pad,
+        }
+    }
+
+    #[inline(always)]
+    fn load(&mut self, g: &Geometry, hd: usize, k: Packed, b: usize, h: usize) {
+        for j in 0..g.s {
+            for (c, &x) in k.head(b * g.s + j, h, hd).iter().enumerate() {
+                self.kt[c * self.s_pad + j] = x;
+            }
+        }
+    }
+}
+
+/// [`probabilities`] of every query of batch item `b`, head `h` (`keys` loaded for them),
+/// for a head width `HD` that is a multiple of 8, into `probs` (`T` rows of `s_pad`; the
+/// padding lanes come out 0). Bit for bit the same values: each key's score is the sum
+/// [`dot`] forms (eight partial sums over the features `i`, `i + 8`, ..., folded in
+/// [`dot`]'s order), computed for eight keys at once; the max and the sum run over the keys
+/// in the same order; the exponentials are element-wise, here in one loop over all rows,
+/// long enough for the compiler to vectorise (per row it stayed scalar).
+#[inline(always)]
+fn probabilities_rows<const HD: usize>(
+    g: &Geometry,
+    q: Packed,
+    keys: &KeysT,
+    b: usize,
+    h: usize,
+    probs: &mut [f32],
+) {
+    let (s, s_pad) = (g.s, keys.s_pad);
+    // `dot`'s empty tail (its sum of no remainder terms), added as it adds it.
+    let tail: f32 = std::iter::empty::<f32>().sum();
+    for (t, p) in probs.chunks_exact_mut(s_pad).enumerate() {
+        let qt = q.head(b * g.t + t, h, HD);
+        for jc in (0..s_pad).step_by(8) {
+            let mut acc = [[0f32; 8]; 8];
+            for m in 0..HD / 8 {
+                for (i, acc_i) in acc.iter_mut().enumerate() {
+                    let c = m * 8 + i;
+                    let qc = qt[c];
+                    let row = lanes(&keys.kt[c * s_pad + jc..c * s_pad + jc + 8]);
+                    for l in 0..8 {
+                        acc_i[l] += qc * row[l];
+                    }
+                }
+            }
+            let mut scores = [0f32; 8];
+            for (l, sc) in scores.iter_mut().enumerate() {
+                let a = |i: usize| acc[i][l];
+                let folded = ((a(0) + a(4)) + (a(1) + a(5))) + ((a(2) + a(6)) + (a(3) + a(7)));
+                *sc = g.scale * (folded + tail);
+            }
+            p[jc..jc + 8].copy_from_slice(&scores);
+        }
+        if let Some(m) = g.mask.as_deref() {
+            for (pj, mj) in p.iter_mut().zip(&m[t * s..(t + 1) * s]) {
+                *pj += mj;
+            }
+        }
+        let max = p[..s].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        for pj in p[..s].iter_mut() {
+            *pj -= max;
+        }
+        for pj in &mut p[s..] {
+            *pj = f32::NEG_INFINITY; // exp gives exactly 0
+        }
+    }
+    for pj in probs.iter_mut() {
+        *pj = vexp::exp(*pj);
+    }
+    for p in probs.chunks_exact_mut(s_pad) {
+        let inv = 1.0 / p[..s].iter().sum::<f32>();
+        for pj in p.iter_mut() {
+            *pj *= inv;
+        }
+    }
+}
+
 /// The forward pass for head width `HD` (0: `g.head_dim` at run time). A constant width
 /// lets the compiler unroll every per-head loop into straight-line SIMD code: the sequences
-/// here are 3-16 tokens, too short for a vectorised loop over them.
+/// here are 3-16 tokens, too short for a vectorised loop over them. With a constant width
+/// the probabilities come from [`probabilities_rows`] and each output row is summed in
+/// registers (an accumulator in memory made every key's update wait on the last one's
+/// store); the same operations in the same order as [`axpy`] into the zeroed output.
 #[inline(always)]
 fn forward_hd<const HD: usize>(g: &Geometry, q: Packed, k: Packed, v: Packed) -> Vec<f32> {
     let (d, hd) = (g.dim(), if HD == 0 { g.head_dim } else { HD });
     let mut out = vec![0f32; g.batch * g.t * d];
-    let mut p = vec![0f32; g.s];
-    for b in 0..g.batch {
-        for h in 0..g.heads {
-            for t in 0..g.t {
-                probabilities(g, hd, q.head(b * g.t + t, h, hd), k, b, h, t, &mut p);
-                let row = (b * g.t + t) * d + h * hd;
-                let o = &mut out[row..row + hd];
-                for (j, &pj) in p.iter().enumerate() {
-                    // A masked key's probability is exactly 0 (half of a causal mask).
-                    if pj != 0.0 {
-                        axpy(o, pj, v.head(b * g.s + j, h, hd));
+    if HD == 0 {
+        let mut p = vec![0f32; g.s];
+        for b in 0..g.batch {
+            for h in 0..g.heads {
+                for t in 0..g.t {
+                    probabilities(g, hd, q.head(b * g.t + t, h, hd), k, b, h, t, &mut p);
+                    let row = (b * g.t + t) * d + h * hd;
+                    let o = &mut out[row..row + hd];
+                    for (j, &pj) in p.iter().enumerate() {
+                        // A masked key's probability is exactly 0 (half of a causal mask).
+                        if pj != 0.0 {
+                            axpy(o, pj, v.head(b * g.s + j, h, hd));
+                        }
                     }
                 }
+            }
+        }
+        return out;
+    }
+    let mut keys = KeysT::new(g.s, HD);
+    let mut probs = vec![0f32; g.t * keys.s_pad];
+    for b in 0..g.batch {
+        for h in 0..g.heads {
+            keys.load(g, HD, k, b, h);
+            probabilities_rows::<HD>(g, q, &keys, b, h, &mut probs);
+            for (t, p) in probs.chunks_exact(keys.s_pad).enumerate() {
+                let mut acc = [0f32; HD];
+                for (j, &pj) in p[..g.s].iter().enumerate() {
+                    if pj != 0.0 {
+                        let vj = v.head(b * g.s + j, h, HD);
+                        for c in 0..HD {
+                            acc[c] += pj * vj[c];
+                        }
+                    }
+                }
+                let row = (b * g.t + t) * d + h * HD;
+                out[row..row + HD].copy_from_slice(&acc);
             }
         }
     }
@@ -131,13 +251,24 @@ fn backward_hd<const HD: usize>(
     let mut dq = vec![0f32; g.batch * g.t * d];
     let mut dk = vec![0f32; g.batch * g.s * d];
     let mut dv = vec![0f32; g.batch * g.s * d];
-    let mut p = vec![0f32; g.s];
+    let mut keys = KeysT::new(g.s, hd);
+    let mut probs = vec![0f32; g.t * keys.s_pad];
+    let mut p_row = vec![0f32; g.s];
     let mut dp = vec![0f32; g.s];
     for b in 0..g.batch {
         for h in 0..g.heads {
+            if HD != 0 {
+                keys.load(g, hd, k, b, h);
+                probabilities_rows::<HD>(g, q, &keys, b, h, &mut probs);
+            }
             for t in 0..g.t {
                 let qt = q.head(b * g.t + t, h, hd);
-                probabilities(g, hd, qt, k, b, h, t, &mut p);
+                let p: &[f32] = if HD != 0 {
+                    &probs[t * keys.s_pad..t * keys.s_pad + g.s]
+                } else {
+                    probabilities(g, hd, qt, k, b, h, t, &mut p_row);
+                    &p_row
+                };
                 let row = (b * g.t + t) * d + h * hd;
                 let go = &dout[row..row + hd];
                 // dP_j = dO . v_j; dS_j = P_j (dP_j - sum_i P_i dP_i) (softmax's Jacobian),
@@ -147,7 +278,7 @@ fn backward_hd<const HD: usize>(
                 }
                 let c: f32 = p.iter().zip(&dp).map(|(a, b)| a * b).sum();
                 let dqt = &mut dq[row..row + hd];
-                for (j, (&dpj, &pj)) in dp.iter().zip(&p).enumerate() {
+                for (j, (&dpj, &pj)) in dp.iter().zip(p).enumerate() {
                     if pj == 0.0 {
                         continue; // a masked key: every term below is a multiple of P_j
                     }
@@ -612,6 +743,95 @@ mod tests {
                 assert!(max_diff(gf, gw) < 1e-4, "grad {}", max_diff(gf, gw));
             }
         }
+    }
+
+    /// The transposed-key scores give the per-key `dot` path's probabilities bit for bit,
+    /// at every dispatched head width, key counts on and off the eight-lane padding, with
+    /// and without a mask (so the forward and backward change no result).
+    #[test]
+    fn transposed_key_probabilities_are_bit_identical() {
+        fn check<const HD: usize>(rng: &mut ChaCha8Rng) {
+            use rand::Rng;
+            for s in [1usize, 3, 8, 11, 16, 17] {
+                for masked in [false, true] {
+                    let (batch, heads, t) = (2, 3, s);
+                    let d = heads * HD;
+                    let mut draw = |n: usize| -> Vec<f32> {
+                        (0..n).map(|_| rng.random_range(-3.0f32..3.0)).collect()
+                    };
+                    let (qd, kd) = (draw(batch * t * d), draw(batch * s * d));
+                    let m: Vec<f32> = (0..t * s)
+                        .map(|i| {
+                            if masked && i % s > i / s {
+                                crate::nets::layers::MASK_VALUE
+                            } else {
+                                0.0
+                            }
+                        })
+                        .collect();
+                    let g = Geometry {
+                        batch,
+                        t,
+                        s,
+                        heads,
+                        head_dim: HD,
+                        scale: 1.0 / (HD as f32).sqrt(),
+                        mask: masked.then(|| Arc::new(m)),
+                    };
+                    let packed = |data| Packed {
+                        data,
+                        stride: d,
+                        offset: 0,
+                    };
+                    let (q, k) = (packed(&qd[..]), packed(&kd[..]));
+                    let mut keys = KeysT::new(s, HD);
+                    let mut rows = vec![0f32; t * keys.s_pad];
+                    let mut slow = vec![0f32; s];
+                    for b in 0..batch {
+                        for h in 0..heads {
+                            keys.load(&g, HD, k, b, h);
+                            probabilities_rows::<HD>(&g, q, &keys, b, h, &mut rows);
+                            for ti in 0..t {
+                                let qt = q.head(b * t + ti, h, HD);
+                                let fast = &rows[ti * keys.s_pad..(ti + 1) * keys.s_pad];
+                                probabilities(&g, HD, qt, k, b, h, ti, &mut slow);
+                                let bits =
+                                    |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                                assert_eq!(
+                                    bits(&fast[..s]),
+                                    bits(&slow),
+                                    "hd {HD} s {s} masked {masked}"
+                                );
+                                assert!(fast[s..].iter().all(|&x| x == 0.0));
+                            }
+                        }
+                    }
+                    // The whole forward and backward against the run-time-width path (the
+                    // per-key `dot` and memory-accumulator algorithm), bit for bit.
+                    let vd = draw(batch * s * d);
+                    let dout = draw(batch * t * d);
+                    let v = packed(&vd[..]);
+                    let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(
+                        bits(&forward_hd::<HD>(&g, q, k, v)),
+                        bits(&forward_hd::<0>(&g, q, k, v)),
+                        "forward, hd {HD} s {s} masked {masked}"
+                    );
+                    let (fast, slow) = (
+                        backward_hd::<HD>(&g, q, k, v, &dout),
+                        backward_hd::<0>(&g, q, k, v, &dout),
+                    );
+                    assert_eq!(bits(&fast.0), bits(&slow.0), "dq, hd {HD} s {s}");
+                    assert_eq!(bits(&fast.1), bits(&slow.1), "dk, hd {HD} s {s}");
+                    assert_eq!(bits(&fast.2), bits(&slow.2), "dv, hd {HD} s {s}");
+                }
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        check::<8>(&mut rng);
+        check::<16>(&mut rng);
+        check::<32>(&mut rng);
+        check::<64>(&mut rng);
     }
 
     #[test]

@@ -186,7 +186,7 @@ pub(crate) use avx2_dispatch;
 /// the same buffers never overlap once these helpers are inlined, and without that proof
 /// it leaves short unrolled loops scalar; on a local array it emits one SIMD op.
 #[inline(always)]
-fn lanes(x: &[f32]) -> [f32; 8] {
+pub(crate) fn lanes(x: &[f32]) -> [f32; 8] {
     let mut out = [0f32; 8];
     out.copy_from_slice(x);
     out
