@@ -189,10 +189,15 @@ def render(cells):
 
 
 def main():
+    global REF
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", help="write the Markdown table here (atomically) as well as printing it")
     ap.add_argument("--csv", help="write the pooled cells as CSV here (atomically)")
+    ap.add_argument("--ref", default=REF,
+                    help="the directory SOURCES' paths are relative to (default: the committed "
+                         "results/reference/robomimic)")
     a = ap.parse_args()
+    REF = a.ref
     cells = gather()
     table, flat = render(cells)
     note = (

@@ -16,6 +16,7 @@ mod keyposes;
 mod regress;
 mod replay;
 mod report;
+mod robomimic_table;
 mod slurm;
 mod sweep_config;
 mod sweep_narrow;
