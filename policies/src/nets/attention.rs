@@ -92,10 +92,10 @@ fn probabilities(
     }
 }
 
-/// One batch item and head's keys transposed, `kt[c * s_pad + j]` = feature `c` of key `j`,
-/// with `S` rounded up to `s_pad`, a multiple of 8 (the padding lanes stay 0): the scores of
-/// one query against eight keys are then eight-lane products down the features, with no
-/// per-key horizontal sum.
+/// One batch item and head's keys (or values) transposed, `kt[c * s_pad + j]` = feature `c`
+/// of row `j`, with `S` rounded up to `s_pad`, a multiple of 8 (the padding lanes stay 0):
+/// the scores of one query against eight keys are then eight-lane products down the
+/// features, with no per-key horizontal sum.
 struct KeysT {
     kt: Vec<f32>,
     s_pad: usize,
@@ -120,6 +120,36 @@ impl KeysT {
     }
 }
 
+/// `out[j] = dot(x, row_j)` for every row of a transposed block (`out` len `s_pad`; the
+/// padding lanes come out 0), bit for bit [`dot`]'s sums: eight partial sums over the
+/// features `i`, `i + 8`, ..., folded in [`dot`]'s order, formed for eight rows at once
+/// (eight-lane products down the features instead of a horizontal sum per row).
+#[inline(always)]
+fn dots_t<const HD: usize>(x: &[f32], rows: &KeysT, out: &mut [f32]) {
+    let s_pad = rows.s_pad;
+    // `dot`'s empty tail (its sum of no remainder terms), added as it adds it.
+    let tail: f32 = std::iter::empty::<f32>().sum();
+    for jc in (0..s_pad).step_by(8) {
+        let mut acc = [[0f32; 8]; 8];
+        for m in 0..HD / 8 {
+            for (i, acc_i) in acc.iter_mut().enumerate() {
+                let c = m * 8 + i;
+                let xc = x[c];
+                let row = lanes(&rows.kt[c * s_pad + jc..c * s_pad + jc + 8]);
+                for l in 0..8 {
+                    acc_i[l] += xc * row[l];
+                }
+            }
+        }
+        let mut sums = [0f32; 8];
+        for (l, sum) in sums.iter_mut().enumerate() {
+            let a = |i: usize| acc[i][l];
+            *sum = (((a(0) + a(4)) + (a(1) + a(5))) + ((a(2) + a(6)) + (a(3) + a(7)))) + tail;
+        }
+        out[jc..jc + 8].copy_from_slice(&sums);
+    }
+}
+
 /// [`probabilities`] of every query of batch item `b`, head `h` (`keys` loaded for them),
 /// for a head width `HD` that is a multiple of 8, into `probs` (`T` rows of `s_pad`; the
 /// padding lanes come out 0). Bit for bit the same values: each key's score is the sum
@@ -137,29 +167,10 @@ fn probabilities_rows<const HD: usize>(
     probs: &mut [f32],
 ) {
     let (s, s_pad) = (g.s, keys.s_pad);
-    // `dot`'s empty tail (its sum of no remainder terms), added as it adds it.
-    let tail: f32 = std::iter::empty::<f32>().sum();
     for (t, p) in probs.chunks_exact_mut(s_pad).enumerate() {
-        let qt = q.head(b * g.t + t, h, HD);
-        for jc in (0..s_pad).step_by(8) {
-            let mut acc = [[0f32; 8]; 8];
-            for m in 0..HD / 8 {
-                for (i, acc_i) in acc.iter_mut().enumerate() {
-                    let c = m * 8 + i;
-                    let qc = qt[c];
-                    let row = lanes(&keys.kt[c * s_pad + jc..c * s_pad + jc + 8]);
-                    for l in 0..8 {
-                        acc_i[l] += qc * row[l];
-                    }
-                }
-            }
-            let mut scores = [0f32; 8];
-            for (l, sc) in scores.iter_mut().enumerate() {
-                let a = |i: usize| acc[i][l];
-                let folded = ((a(0) + a(4)) + (a(1) + a(5))) + ((a(2) + a(6)) + (a(3) + a(7)));
-                *sc = g.scale * (folded + tail);
-            }
-            p[jc..jc + 8].copy_from_slice(&scores);
+        dots_t::<HD>(q.head(b * g.t + t, h, HD), keys, p);
+        for pj in p.iter_mut() {
+            *pj *= g.scale;
         }
         if let Some(m) = g.mask.as_deref() {
             for (pj, mj) in p.iter_mut().zip(&m[t * s..(t + 1) * s]) {
@@ -252,13 +263,15 @@ fn backward_hd<const HD: usize>(
     let mut dk = vec![0f32; g.batch * g.s * d];
     let mut dv = vec![0f32; g.batch * g.s * d];
     let mut keys = KeysT::new(g.s, hd);
+    let mut values = KeysT::new(g.s, hd);
     let mut probs = vec![0f32; g.t * keys.s_pad];
     let mut p_row = vec![0f32; g.s];
-    let mut dp = vec![0f32; g.s];
+    let mut dp = vec![0f32; keys.s_pad];
     for b in 0..g.batch {
         for h in 0..g.heads {
             if HD != 0 {
                 keys.load(g, hd, k, b, h);
+                values.load(g, hd, v, b, h);
                 probabilities_rows::<HD>(g, q, &keys, b, h, &mut probs);
             }
             for t in 0..g.t {
@@ -273,20 +286,37 @@ fn backward_hd<const HD: usize>(
                 let go = &dout[row..row + hd];
                 // dP_j = dO . v_j; dS_j = P_j (dP_j - sum_i P_i dP_i) (softmax's Jacobian),
                 // times the score scale for the products' gradients.
-                for (j, dpj) in dp.iter_mut().enumerate() {
-                    *dpj = dot(go, v.head(b * g.s + j, h, hd));
+                if HD != 0 {
+                    dots_t::<HD>(go, &values, &mut dp);
+                } else {
+                    for (j, dpj) in dp[..g.s].iter_mut().enumerate() {
+                        *dpj = dot(go, v.head(b * g.s + j, h, hd));
+                    }
                 }
-                let c: f32 = p.iter().zip(&dp).map(|(a, b)| a * b).sum();
-                let dqt = &mut dq[row..row + hd];
+                let dp = &dp[..g.s];
+                let c: f32 = p.iter().zip(dp).map(|(a, b)| a * b).sum();
+                // dq's row summed in registers when the width is constant (the same adds in
+                // the same order as `axpy` into the zeroed row).
+                let mut dq_acc = [0f32; HD];
                 for (j, (&dpj, &pj)) in dp.iter().zip(p).enumerate() {
                     if pj == 0.0 {
                         continue; // a masked key: every term below is a multiple of P_j
                     }
                     let w = g.scale * pj * (dpj - c);
                     let kv_row = (b * g.s + j) * d + h * hd;
-                    axpy(dqt, w, k.head(b * g.s + j, h, hd));
+                    let kj = k.head(b * g.s + j, h, hd);
+                    if HD != 0 {
+                        for (a, &x) in dq_acc.iter_mut().zip(kj) {
+                            *a += w * x;
+                        }
+                    } else {
+                        axpy(&mut dq[row..row + hd], w, kj);
+                    }
                     axpy(&mut dk[kv_row..kv_row + hd], w, qt);
                     axpy(&mut dv[kv_row..kv_row + hd], pj, go);
+                }
+                if HD != 0 {
+                    dq[row..row + HD].copy_from_slice(&dq_acc);
                 }
             }
         }
