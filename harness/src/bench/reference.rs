@@ -152,7 +152,8 @@ pub struct InferComparison {
     pub batch: usize,
     /// PyTorch per-prediction timing.
     pub torch: LatencyStats,
-    /// segbench full-batch prediction mean / PyTorch mean (target <= 0.5 at batch 1).
+    /// segbench full-batch prediction mean / PyTorch mean (target <= 0.6 at batch 1 for ACT and
+    /// DP at paper size).
     pub ratio: f64,
     /// The same in CPU time.
     pub cpu_ratio: f64,

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::envs::EnvBench;
 use super::policies::{LatencyStats, PolicyBench};
 use super::reference::Comparison;
-use super::targets::{format_value, targets, train_target, LATENCY_TARGET};
+use super::targets::{format_value, latency_checked, targets, train_target, LATENCY_TARGET};
 use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::HarnessError;
 
@@ -289,7 +289,8 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
          p50 / p95 are over every timed call; `prediction` is the mean over calls in which every \
          environment predicted (DP w/o TE predicts every Ta steps) and is what PyTorch runs \
          (network + DDIM loop only, no policy bookkeeping); `network` is the policy's own \
-         timing of its network part. Target: ratio <= {LATENCY_TARGET} at batch 1.\n"
+         timing of its network part. Target: ratio <= {LATENCY_TARGET} at batch 1 for ACT and DP \
+         at paper size (the other rows' ratios are reported, not checked).\n"
     );
     let _ = writeln!(
         s,
@@ -307,7 +308,9 @@ fn render_policies(s: &mut String, p: &PolicyBench, cmp: Option<&Comparison>) {
                     .iter()
                     .find(|i| i.variant == row.variant && i.batch == row.batch)
             });
-            let met = ic.map(|i| row.batch != 1 || i.ratio <= LATENCY_TARGET);
+            let met = ic.map(|i| {
+                !latency_checked(&k.policy, &k.size, row.batch) || i.ratio <= LATENCY_TARGET
+            });
             let _ = writeln!(
                 s,
                 "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",

@@ -1,6 +1,7 @@
 //! The performance targets `segbench bench` checks (issue 22), computed from one run's
 //! numbers: training throughput against PyTorch (>= 1.5x at quick size, >= 1.2x at paper
-//! size), batch-1 latency against PyTorch (<= 0.5x), paper-size batch-1 arithmetic rate of
+//! size), paper-size batch-1 latency of ACT and DP against PyTorch (<= 0.6x), paper-size
+//! batch-1 arithmetic rate of
 //! SegDiff, DP and ACT against the run's own sgemm peak (>= 85%), and the batched evaluation's
 //! speed-up over one environment at a time at quick size (>= 5x). The ratio checks need the
 //! PyTorch reference; the other two do not.
@@ -10,8 +11,17 @@ use serde::{Deserialize, Serialize};
 use super::policies::PolicyBench;
 use super::reference::Comparison;
 
-/// Target of the latency ratio (segbench / PyTorch) at batch 1.
-pub const LATENCY_TARGET: f64 = 0.5;
+/// Target of the latency ratio (segbench / PyTorch) at batch 1, paper size, for the policies
+/// in [`LATENCY_POLICIES`] (issue 22: "ACT / DP batch-1 ratios <= 0.6x PyTorch").
+pub const LATENCY_TARGET: f64 = 0.6;
+/// Policies the latency target names (the other rows' ratios are reported, not checked).
+pub const LATENCY_POLICIES: [&str; 2] = ["act", "dp"];
+
+/// Whether a latency row of `policy` at `size` and `batch` is checked against
+/// [`LATENCY_TARGET`].
+pub fn latency_checked(policy: &str, size: &str, batch: usize) -> bool {
+    batch == 1 && size == "paper" && LATENCY_POLICIES.contains(&policy)
+}
 /// Target of the training-throughput ratio (segbench / PyTorch) at quick size.
 pub const TRAIN_TARGET_QUICK: f64 = 1.5;
 /// The same at paper size.
@@ -41,7 +51,7 @@ pub struct TargetCheck {
     /// The measured value: a segbench / PyTorch ratio, a share of the sgemm peak (0-1) or a
     /// speed-up factor, as `what` says.
     pub value: f64,
-    /// The target, as text (`<= 0.5`, `>= 1.5`, `>= 85%`).
+    /// The target, as text (`<= 0.6`, `>= 1.5`, `>= 85%`).
     pub target: String,
     /// Whether it is met.
     pub met: bool,
@@ -51,11 +61,11 @@ pub struct TargetCheck {
 pub fn targets(bench: &PolicyBench, cmp: Option<&Comparison>) -> Vec<TargetCheck> {
     let mut out = Vec::new();
     for case in cmp.map_or(&[][..], |c| &c.cases[..]) {
-        let size = bench
+        let (policy, size) = bench
             .cases
             .iter()
             .find(|k| k.id == case.id)
-            .map_or("quick", |k| k.size.as_str());
+            .map_or(("", "quick"), |k| (k.policy.as_str(), k.size.as_str()));
         if let Some(t) = &case.train {
             let want = train_target(size);
             out.push(TargetCheck {
@@ -65,7 +75,11 @@ pub fn targets(bench: &PolicyBench, cmp: Option<&Comparison>) -> Vec<TargetCheck
                 met: t.ratio >= want,
             });
         }
-        for r in case.inference.iter().filter(|r| r.batch == 1) {
+        for r in case
+            .inference
+            .iter()
+            .filter(|r| latency_checked(policy, size, r.batch))
+        {
             out.push(TargetCheck {
                 what: format!("{} {} latency ratio at batch 1", case.id, r.variant),
                 value: r.ratio,

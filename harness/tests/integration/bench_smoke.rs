@@ -306,12 +306,13 @@ fn ratios_come_from_the_given_results() {
         .filter_map(|k| k.batched_eval.as_ref().map(|e| (k, e)))
         .collect();
     assert!(!batched.is_empty());
+    // The latency target names ACT and DP at paper size only: none at quick size.
     assert_eq!(
         t.len(),
-        4 + 6 + batched.len(),
-        "4 training checks + 6 batch-1 latency rows + one batched-evaluation check per policy"
+        4 + batched.len(),
+        "4 training checks + one batched-evaluation check per policy"
     );
-    let (ratios, evals) = t.split_at(10);
+    let (ratios, evals) = t.split_at(4);
     let missed: Vec<&str> = ratios
         .iter()
         .filter(|t| !t.met)
@@ -328,6 +329,27 @@ fn ratios_come_from_the_given_results() {
     }
     // No PyTorch: the checks that need none remain, and no run here has paper-size rows.
     assert_eq!(targets(b, None).len(), batched.len());
+    // ACT and DP relabelled to paper size: their batch-1 rows with a reference are checked
+    // against 0.6x (met: the reference's 1e9 ms), SegDiff's and CoA's are not.
+    let mut paper = b.clone();
+    for k in paper.cases.iter_mut() {
+        k.size = "paper".into();
+    }
+    let latency: Vec<_> = targets(&paper, Some(&c))
+        .into_iter()
+        .filter(|t| t.what.contains("latency"))
+        .collect();
+    let expected: usize = c
+        .cases
+        .iter()
+        .filter(|k| k.id.starts_with("act/") || k.id.starts_with("dp/"))
+        .map(|k| k.inference.iter().filter(|i| i.batch == 1).count())
+        .sum();
+    assert!(expected > 0);
+    assert_eq!(latency.len(), expected, "{latency:?}");
+    assert!(latency
+        .iter()
+        .all(|t| t.target == "<= 0.6" && t.met && !t.what.starts_with("segdiff")));
 }
 
 #[test]
