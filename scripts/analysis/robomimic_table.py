@@ -37,9 +37,11 @@ TASK_NAMES = {"robosuite_lift-v0": "Lift", "robosuite_can-v0": "Can", "robosuite
 # points of the cells whose targets the profile misses ("method, N steps": same method,
 # same robomimic_mid profile, N training steps).
 METHODS = [
-    "DP", "DP+AWE", "SegDiff", "ACT", "CoA",
+    "DP", "DP+AWE", "DP+AWE (hold 8)", "SegDiff", "ACT", "CoA",
     "SegDiff, 12000 steps", "SegDiff, 24000 steps", "SegDiff, 48000 steps",
-    "DP, 24000 steps", "DP, 48000 steps", "DP+AWE, 12000 steps", "CoA, 12000 steps",
+    "DP, 24000 steps", "DP, 48000 steps", "DP+AWE, 12000 steps", "DP+AWE, 24000 steps",
+    "DP+AWE (hold 8), 12000 steps", "DP+AWE (hold 8), 24000 steps",
+    "CoA, 12000 steps", "CoA, 24000 steps",
 ]
 
 # (method, cells.csv relative to results/reference/robomimic, variant label in that file,
@@ -56,6 +58,12 @@ SOURCES = [
     ("DP+AWE", "columns_30/cells.csv", "DP+AWE", ["robosuite_square-v0"], [30], [0]),
     ("DP+AWE", "awe_can30_seed0/cells.csv", "DP+AWE", ["robosuite_can-v0"], [30], [0]),
     ("DP+AWE", "seed1/cells.csv", "DP+AWE", None, None, [1]),
+    # DP+AWE with each action held 8 control steps (the control-step form of the AWE authors'
+    # `multiplier: 10` evaluation), the same models as the row above, Lift only: seed 0 from
+    # sessions 18 / 20, seed 1 from session 26.
+    ("DP+AWE (hold 8)", "lift_columns/cells.csv", "DP+AWE (hold 8)", ["robosuite_lift-v0"], [30], [0]),
+    ("DP+AWE (hold 8)", "columns_100/cells.csv", "DP+AWE (hold 8)", ["robosuite_lift-v0"], [100], [0]),
+    ("DP+AWE (hold 8)", "seed1/cells.csv", "DP+AWE (hold 8)", None, None, [1]),
     # SegDiff: seeds 0-1 from session 21, seed 2 from session 24 (the current SegDiff code).
     ("SegDiff", "segdiff_seeds/cells.csv", "SegDiff", None, None, [0, 1]),
     ("SegDiff", "segdiff_seed2/cells.csv", "SegDiff", None, None, [2]),
@@ -74,6 +82,12 @@ SOURCES = [
     ("DP, 48000 steps", "square_200_48k/cells.csv", "DP-48k", None, [200], None),
     ("DP+AWE, 12000 steps", "lift_curve/cells.csv", "DP+AWE-12k", None, [30], None),
     ("CoA, 12000 steps", "coa_curve/cells.csv", "CoA-12k", None, [30], None),
+    # Session 26 (report section 2m): the 24000-step points of DP+AWE and CoA on Lift 30, and
+    # DP+AWE's held actions on its 12000 / 24000-step models.
+    ("DP+AWE, 24000 steps", "lift_curve/cells.csv", "DP+AWE-24k", None, [30], None),
+    ("DP+AWE (hold 8), 12000 steps", "lift_curve/cells.csv", "DP+AWE-12k (hold 8)", None, [30], None),
+    ("DP+AWE (hold 8), 24000 steps", "lift_curve/cells.csv", "DP+AWE-24k (hold 8)", None, [30], None),
+    ("CoA, 24000 steps", "coa_curve/cells.csv", "CoA-24k", None, [30], None),
 ]
 
 # The paper's Tab. "detail_robomimic" (PH human demos with images: a reference, not the same
@@ -92,8 +106,9 @@ PAPER = {
 
 
 def base(method):
-    """The method a row measures ("SegDiff, 12000 steps" -> "SegDiff")."""
-    return method.split(",")[0]
+    """The method a row measures ("SegDiff, 12000 steps" -> "SegDiff", "DP+AWE (hold 8)" ->
+    "DP+AWE": an inference setting of the same method, beside the same paper number)."""
+    return method.split(",")[0].split(" (")[0]
 
 
 def target(method, task, demos):
