@@ -21,7 +21,7 @@ use crate::nets::vexp;
 const INV_SQRT_2PI: f32 = 0.398_942_3;
 
 /// The f32 values of a contiguous CPU tensor (shared by the custom ops here and in
-/// `attention.rs`); other dtypes and strided layouts are errors naming `op`.
+/// `attention/`); other dtypes and strided layouts are errors naming `op`.
 pub(crate) fn slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
     let v = match s {
         CpuStorage::F32(v) => v,
