@@ -38,7 +38,8 @@ TASK_NAMES = {"robosuite_lift-v0": "Lift", "robosuite_can-v0": "Can", "robosuite
 # same robomimic_mid profile, N training steps).
 METHODS = [
     "DP", "DP+AWE", "DP+AWE (hold 8)", "SegDiff", "ACT", "CoA",
-    "SegDiff, 12000 steps", "SegDiff, 24000 steps", "SegDiff, 48000 steps",
+    "SegDiff, 12000 steps", "SegDiff (RAND), 12000 steps", "SegDiff, 24000 steps",
+    "SegDiff, 48000 steps",
     "DP, 24000 steps", "DP, 48000 steps", "DP+AWE, 12000 steps", "DP+AWE, 24000 steps",
     "DP+AWE (hold 8), 12000 steps", "DP+AWE (hold 8), 24000 steps",
     "CoA, 12000 steps", "CoA, 24000 steps",
@@ -88,6 +89,11 @@ SOURCES = [
     ("DP+AWE (hold 8), 12000 steps", "lift_curve/cells.csv", "DP+AWE-12k (hold 8)", None, [30], None),
     ("DP+AWE (hold 8), 24000 steps", "lift_curve/cells.csv", "DP+AWE-24k (hold 8)", None, [30], None),
     ("CoA, 24000 steps", "coa_curve/cells.csv", "CoA-24k", None, [30], None),
+    # SegDiff Can 100 demos at 12000 steps with the current code, seeds 0-2, paper-literal
+    # (DTE) and with RAND on the same models; RAND on Lift 100 at 12000 steps (seed 0).
+    ("SegDiff, 12000 steps", "can_curve/cells.csv", "SegDiff-12k", None, [100], None),
+    ("SegDiff (RAND), 12000 steps", "can_curve/cells.csv", "SegDiff-12k RAND", None, [100], None),
+    ("SegDiff (RAND), 12000 steps", "lift_curve/cells.csv", "SegDiff-12k RAND", None, [100], None),
 ]
 
 # The paper's Tab. "detail_robomimic" (PH human demos with images: a reference, not the same
